@@ -1,0 +1,36 @@
+# egopw: the paper's EgoPW setting (Table I). Real data; you supply the paths.
+#
+#   egohmr train --config egopw --set data.root=/data/EgoPW --workdir runs/egopw
+#
+# Paper, Section IV-B: two ResNet-50 encoders (384 x 384 image, 56 x 56 zoom), two conditional
+# DDPMs with T = 10 and 3-stage MLP denoisers, Adam, learning rate 1e-4, 30 epochs; PA-MPJPE
+# averaged over 10 samples per frame. Unstated details follow the authors' code (FACTS.md):
+# batch 64, loss weights, gradient clipping 1.0. Their code uses AdamW (weight decay 1e-4) for
+# 20 epochs instead: --set train.optimizer=adamw --set train.epochs=20.
+#
+# The EgoPW test set is the GlobalEgoMocap layout; evaluate a run on it with
+#   egohmr evaluate runs/egopw --set data.dataset=globalegomocap --set data.root=/data/GlobalEgoMocap
+data:
+  dataset: egopw
+  root: ""              # required: the EgoPW training set (root/<identity>/<seq>/pseudo_gt.pkl)
+  weak_labels: null     # .npz from `egohmr convert-pare`, a .mat, or a folder of per-frame .mat
+  calibration: null     # EgoPW fisheye calibration JSON (used by predict's overlays)
+  image_size: 384
+  zoom_size: 56
+  zoom_fraction: 0.5
+  normalize: minmax
+  worker_count: 4
+model: {}               # the schema defaults are the paper-size model
+loss: {}                # the schema defaults are the authors' loss weights
+train:
+  batch_size: 64
+  epochs: 30
+  optimizer: adam
+  learning_rate: 1.0e-4
+  grad_clip: 1.0
+  disc_learning_rate: 1.0e-4
+  val_every: 2000
+  checkpoint_every: 2000
+eval:
+  num_samples: 10
+  batch_size: 16

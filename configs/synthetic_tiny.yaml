@@ -1,0 +1,55 @@
+# synthetic_tiny: the README demo. A small EgoHMR (same architecture, narrow ResNets and
+# denoisers, 64 px images) on a small synthetic benchmark; trains in minutes on 2 CPU cores.
+#
+#   egohmr demo                                   # does all of this and prints the table
+#   egohmr synth --config synthetic_tiny          # writes data/synthetic_tiny
+#   egohmr train --config synthetic_tiny --workdir runs/tiny
+#   egohmr evaluate runs/tiny --mean-pose
+synth:
+  seed: 0
+  subjects_train: 8
+  subjects_val: 1
+  subjects_test: 2
+  frames_train: 2000
+  frames_val: 100
+  frames_test: 300
+  frame_size: 128
+data:
+  dataset: synthetic
+  root: data/synthetic_tiny
+  image_size: 64
+  zoom_size: 32
+  zoom_fraction: 0.5
+  normalize: minmax
+  worker_count: 0
+model:
+  encoder_stage_sizes: [1, 1, 1, 1]
+  encoder_width: 16
+  pose_proj: 64
+  feature_proj: 128
+  time_embed: 32
+  time_hidden: 64
+  time_proj: 64
+  denoiser_width: 256
+  num_stages: 2
+  num_groups: 8
+  dropout: 0.1
+  head_hidden: 128
+  regression_width: 256
+  regression_stages: 2
+train:
+  batch_size: 32
+  num_steps: 1500
+  optimizer: adamw
+  learning_rate: 1.0e-3
+  weight_decay: 1.0e-4
+  disc_learning_rate: 1.0e-3
+  log_every: 25
+  val_every: 500
+  val_num_samples: 2
+  val_max_frames: 64
+  checkpoint_every: 500
+  keep_checkpoints: 2
+eval:
+  num_samples: 10
+  batch_size: 50

@@ -1,0 +1,617 @@
+"""The ``egohmr`` command.
+
+    egohmr demo [--out DIR] [--fast]            synthetic set -> train -> evaluate -> mesh
+    egohmr synth --config CONFIG [--out DIR]    generate a synthetic egocentric benchmark
+    egohmr train --config CONFIG --workdir RUN  train (checkpoints, logs, --resume)
+    egohmr evaluate RUN [--samples K]           K-sample PA-MPJPE report; --compare RUN...
+    egohmr predict RUN IMAGES... --out DIR      meshes, joints and overlays for new frames
+    egohmr convert-weights IN OUT               torchvision ResNet-50 -> Flax .npz
+    egohmr convert-pare INPUT OUT               PARE output -> weak-label .npz
+    egohmr smpl-info PATH                       describe an SMPL model file
+    egohmr config [CONFIG]                      print a resolved config (or --list them)
+
+Every subcommand has ``--help``. Configs are names from configs/ or paths; ``--set a.b=v``
+overrides any key. A user error (bad config, missing file, corrupt image, ...) prints one
+line starting with ``egohmr: error:`` and exits with status 2; set ``EGOHMR_DEBUG=1`` to see
+the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["main", "build_parser", "FAST_OVERRIDES", "DEMO_CONFIG"]
+
+DEMO_CONFIG = "synthetic_tiny"
+
+#: What `egohmr demo --fast` changes: a handful of tiny frames and steps, to check the
+#: whole path in well under a minute (tests use it). The numbers it prints mean nothing.
+FAST_OVERRIDES = (
+    "synth.frames_train=24",
+    "synth.frames_val=4",
+    "synth.frames_test=6",
+    "synth.frame_size=64",
+    "data.image_size=32",
+    "data.zoom_size=16",
+    "train.batch_size=4",
+    "train.num_steps=3",
+    "train.log_every=1",
+    "train.val_every=0",
+    "train.checkpoint_every=3",
+    "train.async_checkpoint=false",
+    "eval.num_samples=2",
+    "eval.batch_size=8",
+)
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class UsageError(ValueError):
+    """A wrong combination of command-line arguments."""
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [ValueError, OSError, KeyError, ImportError]
+    try:
+        from egohmr_jax.train import NonFiniteLossError
+    except Exception:  # train.py not importable: its error cannot be raised either
+        pass
+    else:
+        errors.append(NonFiniteLossError)
+    return tuple(errors)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    if isinstance(exc, KeyError) and text.startswith("'") and text.endswith("'"):
+        text = f"missing key {text}"
+    return text or type(exc).__name__
+
+
+def _say(*parts: Any) -> None:
+    print(*parts, flush=True)
+
+
+# ------------------------------------------------------------------------------ config
+
+
+def _load(args, *, extra: Sequence[str] = (), default: str | None = None):
+    from egohmr_jax.config import load_config
+
+    name = getattr(args, "config", None) or default
+    return load_config(name, (*extra, *(getattr(args, "set", None) or ())))
+
+
+def _run_config(workdir: Path, overrides: Sequence[str]):
+    """The config a run saved (workdir/config.yaml) with command-line overrides on top."""
+    from egohmr_jax.config import load_config
+
+    path = Path(workdir) / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: is {workdir} a training run directory?")
+    return load_config(path, overrides)
+
+
+# ------------------------------------------------------------------------------ synth
+
+
+def _synth_overrides_for_frames(cfg, frames: int) -> list[str]:
+    """--frames N: N training frames; val/test keep their ratio to train (at least 1)."""
+    synth = cfg.synth
+    if frames < 1:
+        raise UsageError(f"--frames must be at least 1, got {frames}")
+    ratio = frames / max(1, synth.frames_train)
+    out = [f"synth.frames_train={frames}"]
+    for key in ("frames_val", "frames_test"):
+        value = getattr(synth, key, None)
+        if value:
+            out.append(f"synth.{key}={max(1, round(value * ratio))}")
+    return out
+
+
+def _synthetic_set_matches(root: Path, cfg) -> bool:
+    """True when `root` already holds a complete synthetic set generated from cfg.synth."""
+    import json
+
+    from egohmr_jax.config import to_dict
+
+    meta_path = root / "meta.json"
+    if not meta_path.is_file():
+        return False
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        return False
+    stored = meta.get("config")
+    if stored != to_dict(cfg.synth):
+        return False
+    return all((root / split / "labels.npz").is_file() for split in ("train", "test"))
+
+
+def _generate(cfg, out_dir: Path, *, progress: bool = True) -> None:
+    from egohmr_jax.data.synthetic.generate import generate
+
+    generate(cfg.synth, out_dir, progress=progress)
+
+
+def cmd_synth(args) -> int:
+    cfg = _load(args)
+    if args.frames is not None:
+        from egohmr_jax.config import override
+
+        cfg = override(cfg, _synth_overrides_for_frames(cfg, args.frames))
+    out = Path(args.out or cfg.data.root or "")
+    if not str(out) or str(out) == ".":
+        raise UsageError("no output directory: pass --out DIR or set data.root in the config")
+    start = time.time()
+    _generate(cfg, out, progress=not args.quiet)
+    _say(f"synthetic set written to {out} in {time.time() - start:.0f} s "
+         f"({cfg.synth.frames_train} train / {cfg.synth.frames_val} val / {cfg.synth.frames_test} test frames)")
+    _say(f"train on it: egohmr train --config {args.config} --set data.root={out} --workdir runs/NAME")
+    return 0
+
+
+# ------------------------------------------------------------------------------ train
+
+
+def cmd_train(args) -> int:
+    from egohmr_jax.train import train
+
+    extra = ["train.distributed=true"] if args.distributed else []
+    if args.resume and args.config is None:
+        cfg = _run_config(Path(args.workdir), [*extra, *(args.set or ())])
+    else:
+        if args.config is None:
+            raise UsageError("--config is required (unless --resume continues a run with its saved config)")
+        cfg = _load(args, extra=extra)
+    summary = train(cfg, args.workdir, resume=args.resume, progress=not args.quiet)
+    _print_train_summary(summary)
+    return 0
+
+
+def _print_train_summary(summary: dict) -> None:
+    metrics = summary.get("final_metrics") or {}
+    parts = [f"trained {summary.get('steps')} steps in {summary.get('seconds', 0):.0f} s"]
+    if "loss" in metrics:
+        parts.append(f"final loss {metrics['loss']:.4g}")
+    if summary.get("val_pa_mpjpe_mm") is not None:
+        parts.append(f"val PA-MPJPE {summary['val_pa_mpjpe_mm']:.1f} mm")
+    if summary.get("nonfinite_total"):
+        parts.append(f"{summary['nonfinite_total']} non-finite steps skipped")
+    _say("; ".join(parts))
+    _say(f"run directory: {summary.get('workdir')} (checkpoints, metrics.jsonl, loss_curves.png)")
+
+
+# ------------------------------------------------------------------------------ evaluate
+
+
+def cmd_evaluate(args) -> int:
+    from egohmr_jax import evaluate as ev
+
+    if args.compare:
+        if args.run is not None:
+            raise UsageError("give either RUN or --compare RUN..., not both")
+        _say(ev.compare(args.compare, split=args.split))
+        return 0
+    if args.run is None:
+        raise UsageError("give the run directory to evaluate (or --compare RUN...)")
+    cfg = _run_config(Path(args.run), args.set or ())
+    report = ev.evaluate(cfg, args.run, split=args.split, num_samples=args.samples, seed=args.seed,
+                         progress=not args.quiet)
+    _say(ev.report_markdown(report))
+    reports = [report]
+    if args.mean_pose:
+        baseline = ev.mean_pose_baseline(cfg, args.run, split=args.split)
+        reports.append(baseline)
+        _say(ev.compare(reports, split=args.split, names=[Path(args.run).name, "mean pose baseline"]))
+    _say(f"report written to {Path(args.run) / f'eval_{args.split}.md'} (and .json)")
+    return 0
+
+
+# ------------------------------------------------------------------------------ predict
+
+
+def _expand_images(items: Sequence[str]) -> list[Path]:
+    paths: list[Path] = []
+    for item in items:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not found:
+                raise FileNotFoundError(f"{path}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+            paths.extend(found)
+        elif path.is_file():
+            paths.append(path)
+        else:
+            raise FileNotFoundError(f"{path}: no such image file or folder")
+    return paths
+
+
+def cmd_predict(args) -> int:
+    from egohmr_jax import export
+    from egohmr_jax.evaluate import load_for_inference
+
+    images = _expand_images(args.images)
+    if args.samples < 1:
+        raise UsageError(f"--samples must be at least 1, got {args.samples}")
+    run = Path(args.checkpoint)
+    _run_config(run, ())  # a clear error before the slower restore when RUN is wrong
+    cfg, model, variables = load_for_inference(run)
+    overrides = list(args.set or ())
+    if args.smpl is not None:
+        overrides.append(f"body.smpl_path={args.smpl}")
+    if overrides:
+        from egohmr_jax.config import override
+
+        cfg = override(cfg, overrides, check=False)
+    predictor = export.Predictor(cfg, model, variables, num_samples=args.samples, seed=args.seed)
+    camera_file = args.camera
+    out = Path(args.out)
+    for index, path in enumerate(images):
+        frame = export.read_image(path)
+        camera = export.camera_for(cfg, frame.shape, camera_file)
+        stem = path.stem if len({p.stem for p in images}) == len(images) else f"{index:06d}_{path.stem}"
+        paths = predictor.export(out, stem, frame, camera=camera, frame_index=index)
+        _say(f"{path}: " + ", ".join(str(p.name) for p in paths.values()))
+    _say(f"{len(images)} frame(s) written to {out}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ tools
+
+
+def cmd_convert_weights(args) -> int:
+    from egohmr_jax.weights import convert_weights
+
+    variables = convert_weights(args.input, args.output)
+    count = sum(getattr(leaf, "size", 0) for leaf in _leaves(variables))
+    _say(f"wrote {args.output}: {count:,} numbers ({', '.join(sorted(variables))})")
+    return 0
+
+
+def _leaves(tree):
+    if isinstance(tree, dict):
+        for value in tree.values():
+            yield from _leaves(value)
+    else:
+        yield tree
+
+
+def cmd_convert_pare(args) -> int:
+    import numpy as np
+
+    from egohmr_jax.data.weak_labels import convert_pare
+
+    kwargs = {}
+    if args.exo_to_ego is not None:
+        values = [float(v) for v in args.exo_to_ego.replace(",", " ").split()]
+        if len(values) != 9:
+            raise UsageError(f"--exo-to-ego needs 9 numbers (a row-major 3x3 rotation), got {len(values)}")
+        kwargs["exo_to_ego"] = np.asarray(values, dtype=np.float64).reshape(3, 3)
+    result = convert_pare(args.input, args.output, **kwargs)
+    _say(f"wrote {args.output}" + (f": {result}" if isinstance(result, (int, str)) else ""))
+    return 0
+
+
+def cmd_smpl_info(args) -> int:
+    from egohmr_jax.smpl.io import smpl_info
+
+    _say(smpl_info(args.path))
+    return 0
+
+
+def cmd_config(args) -> int:
+    import yaml
+
+    from egohmr_jax import config
+
+    if args.list:
+        for name in config.available_configs():
+            first = _config_summary(config.CONFIG_DIR / f"{name}.yaml")
+            _say(f"{name:30s} {first}")
+        return 0
+    cfg = config.load_config(args.name, args.set or (), check=not args.no_check)
+    _say(yaml.dump(config.to_dict(cfg), Dumper=config._Dumper, sort_keys=False, default_flow_style=None).rstrip())
+    return 0
+
+
+def _config_summary(path: Path) -> str:
+    """The first comment line of a config file: its one-line description."""
+    try:
+        for line in path.read_text().splitlines():
+            if line.startswith("#"):
+                return line.lstrip("# ").strip()
+    except OSError:
+        pass
+    return ""
+
+
+# ------------------------------------------------------------------------------ demo
+
+
+def _same_run_config(workdir: Path, cfg) -> bool | None:
+    """None: no run there yet; True: a run of exactly this config; False: another config."""
+    from egohmr_jax.config import ConfigError, load_config
+
+    path = workdir / "config.yaml"
+    if not (workdir / "checkpoints").exists() and not path.exists():
+        return None
+    try:
+        return load_config(path, check=False) == cfg
+    except (ConfigError, OSError):
+        return False
+
+
+def _train_or_reuse(cfg, workdir: Path, label: str, *, progress: bool) -> dict:
+    from egohmr_jax.train import train
+
+    state = _same_run_config(workdir, cfg)
+    if state is False:
+        raise FileExistsError(
+            f"{workdir} holds a run with a different config; remove it or pass another --out")
+    if state is True:
+        _say(f"[{label}] continuing the run in {workdir}")
+    return train(cfg, workdir, resume=state is True, progress=progress)
+
+
+def cmd_demo(args) -> int:
+    from egohmr_jax import evaluate as ev
+    from egohmr_jax import export
+    from egohmr_jax.config import override
+
+    start = time.time()
+    out = Path(args.out)
+    data_dir = out / "data"
+    extra = [*(FAST_OVERRIDES if args.fast else ()), f"data.root={data_dir}"]
+    cfg = _load(args, extra=extra, default=DEMO_CONFIG)
+    regression_cfg = override(cfg, ("model.head=regression",))
+    progress = not args.quiet
+    stages: list[tuple[str, float]] = []
+
+    def mark(name: str, since: float) -> float:
+        now = time.time()
+        stages.append((name, now - since))
+        return now
+
+    _say(f"egohmr demo: config {args.config or DEMO_CONFIG}{' (--fast)' if args.fast else ''}, output in {out}")
+    t = time.time()
+    if _synthetic_set_matches(data_dir, cfg):
+        _say(f"[1/5] synthetic set: reusing {data_dir}")
+    else:
+        _say(f"[1/5] synthetic set: {cfg.synth.frames_train} train / {cfg.synth.frames_test} test frames -> {data_dir}")
+        _generate(cfg, data_dir, progress=progress)
+    t = mark("synthetic data", t)
+
+    _say(f"[2/5] training EgoHMR ({_steps_text(cfg)}) -> {out / 'egohmr'}")
+    _train_or_reuse(cfg, out / "egohmr", "egohmr", progress=progress)
+    t = mark("train EgoHMR", t)
+    _say(f"[3/5] training the direct-regression baseline with the same budget -> {out / 'regression'}")
+    _train_or_reuse(regression_cfg, out / "regression", "regression", progress=progress)
+    t = mark("train regression", t)
+
+    _say(f"[4/5] evaluating on the test subjects with K = {cfg.eval.num_samples} samples per frame")
+    egohmr_report = ev.evaluate(cfg, out / "egohmr", split="test", progress=progress)
+    regression_report = ev.evaluate(regression_cfg, out / "regression", split="test", progress=progress)
+    mean_report = ev.mean_pose_baseline(cfg, out / "egohmr", split="test")
+    t = mark("evaluate", t)
+
+    _say(f"[5/5] mesh and overlay for a test frame -> {out / 'predict'}")
+    paths = _demo_prediction(cfg, out / "egohmr", out / "predict")
+    t = mark("predict", t)
+
+    names = ["EgoHMR", "direct regression", "mean pose"]
+    table = ev.compare([egohmr_report, regression_report, mean_report], split="test", names=names)
+    total = time.time() - start
+    summary = _demo_summary(egohmr_report, regression_report, mean_report)
+    timing = ", ".join(f"{name} {seconds:.0f} s" for name, seconds in stages)
+    text = "\n".join([
+        "",
+        f"PA-MPJPE / MPJPE in mm on {egohmr_report.get('num_frames')} frames of unseen synthetic subjects",
+        "",
+        table.rstrip(),
+        "",
+        summary,
+        f"time: {total / 60:.1f} min ({timing})",
+        f"files: {out / 'results.md'}, {', '.join(str(p) for p in paths.values())}",
+    ])
+    (out / "results.md").write_text(text.lstrip() + "\n")
+    _say(text)
+    return 0
+
+
+def _steps_text(cfg) -> str:
+    steps = cfg.train.num_steps
+    return f"{steps} steps of batch {cfg.train.batch_size}" if steps else f"{cfg.train.epochs:g} epochs"
+
+
+def _demo_summary(egohmr: dict, regression: dict, mean: dict) -> str:
+    def pa(report):
+        return (report.get("summary") or {}).get("pa_mpjpe_mm")
+
+    ours, reg, base = pa(egohmr), pa(regression), pa(mean)
+    if ours is None or base is None:
+        return "no ground truth in the test split: nothing to compare"
+    lines = [f"EgoHMR: {ours:.1f} mm PA-MPJPE vs {base:.1f} mm for the mean pose "
+             f"({100 * (base - ours) / base:+.0f}% better)"]
+    if reg is not None:
+        lines.append(f"direct regression with the same budget: {reg:.1f} mm")
+    return "; ".join(lines)
+
+
+def _demo_prediction(cfg, run: Path, out: Path) -> dict:
+    """Export the first test frame with K samples and the ground truth drawn beside them."""
+    from egohmr_jax import export
+    from egohmr_jax.data.pipeline import make_source
+    from egohmr_jax.evaluate import load_for_inference
+
+    run_cfg, model, variables = load_for_inference(run)
+    source = make_source(run_cfg.data, "test")
+    record = source[0]
+    predictor = export.Predictor(run_cfg, model, variables, num_samples=cfg.eval.num_samples,
+                                 seed=cfg.eval.seed)
+    frame = record["frame"]
+    camera = export.camera_for(run_cfg, frame.shape)
+    gt = record.get("gt_joints") if bool(record.get("has_gt", False)) else None
+    return predictor.export(out, "test_000000", frame, camera=camera, gt_joints=gt)
+
+
+# ------------------------------------------------------------------------------ parser
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    def __init__(self, prog):
+        super().__init__(prog, max_help_position=32)
+
+
+def _add_config_args(parser, *, required: bool = False, help_config: str | None = None) -> None:
+    parser.add_argument(
+        "--config", "-c", required=required, metavar="CONFIG",
+        help=help_config or "config name in configs/ (e.g. synthetic_tiny) or a YAML path")
+    parser.add_argument(
+        "--set", "-s", action="append", default=[], metavar="KEY=VALUE",
+        help="override a config key, YAML-typed (repeatable), e.g. --set train.num_steps=500")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="egohmr", formatter_class=_Formatter,
+        description="EgoHMR in JAX: egocentric human mesh recovery from one fisheye frame.",
+        epilog=textwrap.dedent("""\
+            Start with `egohmr demo` (about ten minutes on a laptop CPU).
+            Errors print one line and exit 2; EGOHMR_DEBUG=1 shows the traceback."""))
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", formatter_class=_Formatter, help="the whole pipeline on synthetic data",
+                       description=textwrap.dedent("""\
+        Generate a small synthetic egocentric set, train EgoHMR (synthetic_tiny) and a direct-
+        regression baseline with the same budget, evaluate both with K = 10 samples per frame
+        beside the mean-pose baseline, print the PA-MPJPE table and write a mesh and an
+        overlay for a test frame. Rerunning with the same --out reuses what is done."""))
+    p.add_argument("--out", "-o", default="runs/demo", metavar="DIR", help="output folder (default: runs/demo)")
+    p.add_argument("--fast", action="store_true",
+                   help="tiny frames and a few steps: checks the pipeline in under a minute (numbers meaningless)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    _add_config_args(p, help_config=f"config to train (default: {DEMO_CONFIG})")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("synth", formatter_class=_Formatter, help="generate a synthetic egocentric benchmark",
+                       description="Render a synthetic egocentric fisheye set (frames, ground truth, noisy weak labels).")
+    _add_config_args(p, required=True)
+    p.add_argument("--out", "-o", metavar="DIR", help="output folder (default: the config's data.root)")
+    p.add_argument("--frames", type=int, metavar="N", help="training frames (val/test scale along)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("train", formatter_class=_Formatter, help="train a model",
+                       description=textwrap.dedent("""\
+        Train EgoHMR (or an ablation / baseline) per CONFIG in the run directory RUN: checkpoints
+        (orbax, keep N), metrics.jsonl, TensorBoard events, loss_curves.png, config.yaml."""))
+    _add_config_args(p)
+    p.add_argument("--workdir", "-w", required=True, metavar="RUN", help="run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue exactly from the latest checkpoint (uses RUN/config.yaml without --config)")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize() first")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", formatter_class=_Formatter, help="K-sample PA-MPJPE evaluation",
+                       description=textwrap.dedent("""\
+        Evaluate a run's latest checkpoint as the paper does: K samples per frame, PA-MPJPE and
+        MPJPE in mm (mean over samples, error of the sample mean, best of K), per action and per
+        joint. Writes RUN/eval_SPLIT.md and .json. --compare prints several evaluated runs side
+        by side (the ablation table)."""))
+    p.add_argument("run", nargs="?", metavar="RUN", help="run directory to evaluate")
+    p.add_argument("--compare", nargs="+", metavar="RUN", help="print evaluated runs side by side")
+    p.add_argument("--split", default="test", help="split role or name (default: test)")
+    p.add_argument("--samples", "-k", type=int, metavar="K", help="samples per frame (default: eval.num_samples)")
+    p.add_argument("--seed", type=int, help="seed of the sample keys (default: eval.seed)")
+    p.add_argument("--mean-pose", action="store_true", help="also score the mean-pose baseline")
+    p.add_argument("--set", "-s", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the run's config (e.g. eval.feet=toes)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("predict", formatter_class=_Formatter, help="meshes and overlays for new frames",
+                       description=textwrap.dedent("""\
+        For each frame: the mesh (.obj and .ply), the 15 joints as JSON (camera frame, metres)
+        and an overlay PNG of the mesh and skeleton on the fisheye frame. --samples K also
+        writes the K sampled skeletons and their spread (and a _samples.png)."""))
+    p.add_argument("checkpoint", metavar="RUN", help="a training run directory (its latest checkpoint)")
+    p.add_argument("images", nargs="+", metavar="IMAGE", help="image files or folders of images")
+    p.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--samples", "-k", type=int, default=1, metavar="K", help="pose samples per frame (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sample keys")
+    p.add_argument("--smpl", metavar="PATH", help="your SMPL model file for the meshes (default: the run's body)")
+    p.add_argument("--camera", metavar="JSON",
+                   help="fisheye calibration for the overlay (EgoPW JSON or egohmr camera dict)")
+    p.add_argument("--set", "-s", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key of the run's config")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("convert-weights", formatter_class=_Formatter,
+                       help="torchvision ResNet-50 weights -> Flax .npz",
+                       description="Convert a torchvision ResNet-50 state dict (.pth, .safetensors or .npz) "
+                                   "into the .npz of Flax variables the encoders load.")
+    p.add_argument("input", metavar="IN", help="torchvision state dict file")
+    p.add_argument("output", metavar="OUT", help="output .npz")
+    p.set_defaults(func=cmd_convert_weights)
+
+    p = sub.add_parser("convert-pare", formatter_class=_Formatter, help="PARE output -> weak-label .npz",
+                       description="Convert PARE predictions (a video-mode pickle or a folder of image-mode "
+                                   "pickles) into egohmr's weak-label .npz (pose 24x3x3, betas 10).")
+    p.add_argument("input", metavar="INPUT", help="PARE output pickle or folder")
+    p.add_argument("output", metavar="OUT", help="output .npz")
+    p.add_argument("--exo-to-ego", metavar="R",
+                   help="3x3 rotation (9 numbers, row-major) applied to PARE's global orientation")
+    p.set_defaults(func=cmd_convert_pare)
+
+    p = sub.add_parser("smpl-info", formatter_class=_Formatter, help="describe an SMPL model file",
+                       description="Load an SMPL model file (.pkl or .npz) and print what it holds.")
+    p.add_argument("path", metavar="PATH", help="SMPL model file")
+    p.set_defaults(func=cmd_smpl_info)
+
+    p = sub.add_parser("config", formatter_class=_Formatter, help="print a resolved config",
+                       description="Print CONFIG with its bases and --set overrides resolved, or --list the shipped ones.")
+    p.add_argument("name", nargs="?", metavar="CONFIG", help="config name or path (default: the schema defaults)")
+    p.add_argument("--list", action="store_true", help="list the configs in configs/")
+    p.add_argument("--no-check", action="store_true", help="skip the cross-section checks (paths may be unset)")
+    p.add_argument("--set", "-s", action="append", default=[], metavar="KEY=VALUE", help="override a key")
+    p.set_defaults(func=cmd_config)
+    return parser
+
+
+def _version() -> str:
+    from egohmr_jax import __version__
+
+    return __version__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``egohmr`` command; returns the exit status (0 ok, 2 user error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = os.environ.get("EGOHMR_DEBUG", "") not in ("", "0")
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("egohmr: interrupted", file=sys.stderr)
+        return 130
+    except _user_errors() as exc:
+        if debug:
+            raise
+        print(f"egohmr {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""GlobalEgoMocap test set reader (Wang et al., ICCV 2021; the paper's "EgoPW test").
+
+Layout:
+  root/<seq>/imgs/*.jpg|png    frames, naturally sorted
+  root/<seq>/gt.pkl            ground truth: (15, 3) local poses (camera frame, Mo2Cap2 order)
+  optional root/<split>.txt    sequence names of a split; "test"/"all" = every sequence
+
+gt.pkl may hold an (N, 15, 3) array, a list of (15, 3) arrays, a list of per-frame dicts
+with the pose under one of GT_KEYS, or a dict with an (N, 15, 3) array under one of GT_KEYS
+and optionally image names under NAME_KEYS. Without names, the poses are matched to the
+sorted images one to one (counts must agree). Units: metres, or mm when any |coordinate|
+exceeds 20 (unit="auto"; pass unit="m"/"mm" to force).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from egohmr_jax.data import weak_labels as wl
+from egohmr_jax.data.pipeline import (FrameTableSource, check_joints, list_images, load_pickle,
+                                      natural_key, select_splits, to_metres)
+
+GT_KEYS = ("ego_pose_gt", "gt_pose", "local_pose", "pose", "joints", "joints_3d", "pose_gt")
+NAME_KEYS = ("image_names", "img_names", "names", "frames", "image_paths")
+
+
+def _pick(mapping: dict, keys, where: str):
+    for key in keys:
+        if key in mapping:
+            return mapping[key]
+    raise ValueError(f"{where}: none of the keys {list(keys)} is present "
+                     f"(keys: {sorted(map(str, mapping))})")
+
+
+def read_gt_pkl(path: str):
+    """Parse a GlobalEgoMocap gt.pkl -> (joints (N, 15, 3) as stored, names list or None)."""
+    data = load_pickle(path)
+    names = None
+    if isinstance(data, dict):
+        joints = _pick(data, GT_KEYS, path)
+        for key in NAME_KEYS:
+            if key in data:
+                names = [Path(str(n)).stem for n in data[key]]
+                break
+    elif isinstance(data, (list, tuple)) and data and isinstance(data[0], dict):
+        joints = [_pick(d, GT_KEYS, f"{path}: frame {i}") for i, d in enumerate(data)]
+        stems = [next((d[k] for k in NAME_KEYS[:3] if k in d), None) for d in data]
+        if all(s is not None for s in stems):
+            names = [Path(str(s)).stem for s in stems]
+    else:
+        joints = data
+    joints = check_joints(joints, path)
+    if names is not None and len(names) != len(joints):
+        raise ValueError(f"{path}: {len(names)} image names for {len(joints)} poses")
+    return joints, names
+
+
+class GlobalEgoMocapSource(FrameTableSource):
+    """Random-access GlobalEgoMocap test frames with ground-truth 15-joint poses."""
+
+    description = "GlobalEgoMocap"
+
+    def __init__(self, root: str, split: str = "test", *, weak_labels: str | None = None,
+                 skip_bad_frames: bool = False, unit: str = "auto"):
+        super().__init__(skip_bad_frames)
+        self.root = os.fspath(root)
+        if not os.path.isdir(self.root):
+            raise FileNotFoundError(f"GlobalEgoMocap root {self.root!r} does not exist")
+        sequences = [d for d in os.listdir(self.root)
+                     if os.path.isfile(os.path.join(self.root, d, "gt.pkl"))]
+        chosen = select_splits(sequences, split, "sequences (folders with gt.pkl)", self.root)
+        joints_all = []
+        for seq in chosen:
+            seq_dir = os.path.join(self.root, seq)
+            gt_path = os.path.join(seq_dir, "gt.pkl")
+            images = list_images(os.path.join(seq_dir, "imgs"))
+            joints, names = read_gt_pkl(gt_path)
+            joints = to_metres(joints, unit, gt_path)
+            if names is None:
+                if len(joints) != len(images):
+                    raise ValueError(f"{gt_path}: {len(joints)} poses for {len(images)} images "
+                                     f"in {os.path.join(seq_dir, 'imgs')}; without image names "
+                                     "in gt.pkl the counts must agree")
+                paths = images
+            else:
+                by_stem = {Path(p).stem: p for p in images}
+                paths = [by_stem.get(n, os.path.join(seq_dir, "imgs", n + ".jpg")) for n in names]
+                # Frames in natural image order, whatever order gt.pkl lists them in.
+                order = sorted(range(len(paths)), key=lambda i: natural_key(Path(paths[i]).name))
+                paths = [paths[i] for i in order]
+                joints = joints[order]
+            self.image_paths += paths
+            self.names += [f"{seq}/{Path(p).stem}" for p in paths]
+            joints_all.append(joints)
+        self.gt_joints = np.concatenate(joints_all)
+        if weak_labels is not None:
+            labels = wl.load_weak_labels(weak_labels)
+            self.weak_pose, self.weak_betas, self.has_weak = wl.match_weak_labels(
+                labels, self.names, where=f"GlobalEgoMocap split {split!r}")
+        self._finish()

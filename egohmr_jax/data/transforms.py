@@ -1,0 +1,199 @@
+"""Image preprocessing of the paper and colour-jitter augmentation (pure numpy + OpenCV).
+
+The paper's recipe (FACTS.md "Images"):
+  1280 x 1024 fisheye frame -> central 1024 x 1024 square (columns 128:-128) -> resize to
+  `image_size` (384) -> the zoom image is the centre `zoom_fraction` (0.5, i.e. [96:-96]) of the
+  resized image, resized to `zoom_size` (56) -> each image min-max normalised to [0, 1].
+ImageNet normalisation ((x/255 - mean) / std) is the option to use with pretrained weights.
+
+All functions take and return HWC RGB arrays; nothing here holds global random state: jitter
+takes an explicit `numpy.random.Generator`.
+"""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+NORMALIZATIONS = ("minmax", "imagenet")
+
+
+class BadImageError(ValueError):
+    """A frame's image file is missing, unreadable or not a colour image."""
+
+    def __init__(self, path: str, reason: str):
+        super().__init__(f"bad image {path!r}: {reason}")
+        self.path = path
+        self.reason = reason
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Decode an image file to (H, W, 3) uint8 RGB.
+
+    Raises BadImageError naming the file when it is missing, empty or cannot be decoded.
+    Grey images are expanded to 3 channels and alpha is dropped, so every reader yields RGB.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise BadImageError(path, "file not found")
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0:
+        raise BadImageError(path, "file is empty")
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise BadImageError(path, "cannot be decoded (corrupt or not an image)")
+    if image.dtype != np.uint8:
+        # 16-bit PNGs: keep the 8 most significant bits, the range the network expects.
+        if image.dtype == np.uint16:
+            image = (image >> 8).astype(np.uint8)
+        else:
+            raise BadImageError(path, f"unsupported pixel type {image.dtype}")
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise BadImageError(path, f"unsupported image shape {image.shape}")
+    code = cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB
+    return cv2.cvtColor(image, code)
+
+
+def center_square_crop(frame: np.ndarray) -> np.ndarray:
+    """Central square of an (H, W, C) frame; for 1280 x 1024 this is columns 128:-128.
+
+    Returns a view (no copy). Square frames are returned unchanged.
+    """
+    if frame.ndim != 3:
+        raise ValueError(f"frame must be (H, W, C), got shape {frame.shape}")
+    height, width = frame.shape[:2]
+    side = min(height, width)
+    top = (height - side) // 2
+    left = (width - side) // 2
+    return frame[top:top + side, left:left + side]
+
+
+def _resize(image: np.ndarray, size: int) -> np.ndarray:
+    if image.shape[0] == size and image.shape[1] == size:
+        return image
+    # INTER_AREA averages when shrinking (1024 -> 384 -> 56), avoiding the aliasing of the
+    # fisheye frame's fine texture that INTER_LINEAR would introduce.
+    shrinking = image.shape[0] > size
+    interp = cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+    return cv2.resize(image, (size, size), interpolation=interp)
+
+
+def center_zoom(image: np.ndarray, zoom_fraction: float, zoom_size: int) -> np.ndarray:
+    """Centre `zoom_fraction` of a square (S, S, C) image, resized to (zoom_size, zoom_size, C).
+
+    With S = 384 and zoom_fraction = 0.5 this is image[96:-96, 96:-96] (192 x 192).
+    """
+    if not 0.0 < zoom_fraction <= 1.0:
+        raise ValueError(f"zoom_fraction must be in (0, 1], got {zoom_fraction}")
+    side = image.shape[0]
+    crop = int(round(side * zoom_fraction))
+    start = (side - crop) // 2
+    return _resize(image[start:start + crop, start:start + crop], zoom_size)
+
+
+def normalize_image(image: np.ndarray, method: str = "minmax") -> np.ndarray:
+    """Normalise an (H, W, 3) image with values in [0, 255] (any dtype) to float32.
+
+    "minmax": (x - min) / (max - min) over the whole image, to [0, 1]; a constant image maps to
+    zeros rather than dividing by zero. "imagenet": (x / 255 - mean) / std per channel.
+    """
+    x = np.asarray(image, dtype=np.float32)
+    if method == "minmax":
+        lo = float(x.min())
+        span = float(x.max()) - lo
+        if span <= 0.0:
+            return np.zeros_like(x)
+        return (x - lo) * np.float32(1.0 / span)
+    if method == "imagenet":
+        return (x * np.float32(1.0 / 255.0) - IMAGENET_MEAN) / IMAGENET_STD
+    raise ValueError(f"unknown normalization {method!r}; expected one of {NORMALIZATIONS}")
+
+
+def color_jitter(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    brightness: float = 0.0,
+    contrast: float = 0.0,
+    saturation: float = 0.0,
+    hue: float = 0.0,
+) -> np.ndarray:
+    """Random colour jitter of an (H, W, 3) float32 RGB image in [0, 255]; returns float32.
+
+    Factors are drawn from `rng` like torchvision's ColorJitter: brightness, contrast and
+    saturation factors uniform in [1 - s, 1 + s]; hue shift uniform in [-hue, hue] of a full
+    turn (hue <= 0.5). The four operations are applied in an order drawn from `rng` too. The
+    result is clipped to [0, 255]. The same rng state gives the same output.
+    """
+    for name, value in (("brightness", brightness), ("contrast", contrast),
+                        ("saturation", saturation), ("hue", hue)):
+        if value < 0:
+            raise ValueError(f"colour jitter {name} must be >= 0, got {value}")
+    if hue > 0.5:
+        raise ValueError(f"colour jitter hue must be <= 0.5, got {hue}")
+    x = np.asarray(image, dtype=np.float32)
+    # Draw every factor up front so that the number of draws (hence later draws) does not
+    # depend on which operations are enabled.
+    factors = rng.uniform(-1.0, 1.0, size=4)
+    order = rng.permutation(4)
+    for op in order:
+        if op == 0 and brightness > 0:
+            x = x * np.float32(1.0 + brightness * factors[0])
+        elif op == 1 and contrast > 0:
+            mean = _gray(x).mean()
+            x = (x - mean) * np.float32(1.0 + contrast * factors[1]) + mean
+        elif op == 2 and saturation > 0:
+            gray = _gray(x)[..., None]
+            x = (x - gray) * np.float32(1.0 + saturation * factors[2]) + gray
+        elif op == 3 and hue > 0:
+            x = _shift_hue(np.clip(x, 0.0, 255.0), float(hue * factors[3]))
+        x = np.clip(x, 0.0, 255.0)
+    return x.astype(np.float32, copy=False)
+
+
+def _gray(x: np.ndarray) -> np.ndarray:
+    return x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+
+
+def _shift_hue(x: np.ndarray, turns: float) -> np.ndarray:
+    hsv = cv2.cvtColor(x * np.float32(1.0 / 255.0), cv2.COLOR_RGB2HSV)  # H in [0, 360)
+    hsv[..., 0] = np.mod(hsv[..., 0] + 360.0 * turns, 360.0)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB) * np.float32(255.0)
+
+
+def preprocess_frame(
+    frame: np.ndarray,
+    *,
+    image_size: int = 384,
+    zoom_size: int = 56,
+    zoom_fraction: float = 0.5,
+    normalize: str = "minmax",
+    rng: np.random.Generator | None = None,
+    jitter: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's preprocessing of one raw frame.
+
+    Args:
+      frame: (H, W, 3) uint8 RGB fisheye frame (any size; the central square is used).
+      image_size, zoom_size, zoom_fraction, normalize: see the module docstring.
+      rng, jitter: when both are given, `color_jitter(**jitter)` is applied to the resized
+        image before the zoom is cut, so image and zoom share the same colours.
+
+    Returns:
+      image (image_size, image_size, 3) float32 and zoom (zoom_size, zoom_size, 3) float32,
+      each normalised on its own ("each image is min-max normalised").
+    """
+    frame = np.asarray(frame)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"frame must be (H, W, 3) RGB, got shape {frame.shape}")
+    resized = _resize(np.ascontiguousarray(center_square_crop(frame)), image_size)
+    if rng is not None and jitter:
+        resized = color_jitter(resized.astype(np.float32), rng, **jitter)
+    zoom = center_zoom(resized, zoom_fraction, zoom_size)
+    return normalize_image(resized, normalize), normalize_image(zoom, normalize)

@@ -1,0 +1,530 @@
+"""Weak labels: PARE output conversion, our .npz, and the authors' per-frame .mat files.
+
+Our weak-label file is an .npz with
+  names (N,) str        frame keys, "/"-separated relative paths without extension
+                        (e.g. "identity/seq/000123"); readers match them to their frames by
+                        the longest common path suffix (see `match_weak_labels`).
+  pose  (N, 24, 3, 3) float32  SMPL rotations, global orientation first (egocentric frame).
+  betas (N, 10) float32
+  frame_ids (N,) int64  PARE frame ids where known, else -1.
+  meta  () str          JSON: what it was converted from and how.
+
+The authors' code reads one .mat per frame with `pose` (24, 3, 3) and `betas` (10,);
+`load_weak_labels` accepts such a file, a folder of them (searched recursively), or a single
+.mat holding stacked `pose` (N, 24, 3, 3), `betas` (N, 10) and `names`.
+
+PARE (Kocabas et al.) writes joblib pickles: in video mode one file keyed by track id with
+`pose` (n, 24, 3, 3) rotation matrices (its README says (n, 72); axis-angle is accepted too),
+`betas` (n, 10) and `frame_ids` (n,); in image-folder mode one pickle per image with
+`pred_pose` (1, 24, 3, 3) and `pred_shape` (1, 10). joblib is not a dependency: its pickles
+are read by `load_joblib_pickle`, a small reader of joblib's array layout.
+"""
+
+from __future__ import annotations
+
+import bz2
+import dataclasses
+import gzip
+import io
+import json
+import lzma
+import os
+import pickle
+import warnings
+import zlib
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+NUM_JOINTS = 24
+NUM_BETAS = 10
+ROTATION_TOLERANCE = 1e-2  # PARE's matrices are orthonormal to ~1e-6; this only catches garbage
+
+
+class WeakLabelError(ValueError):
+    """A weak-label file is missing, malformed or holds invalid values."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WeakLabels:
+    """Weak labels of N frames: names (N,) str, pose (N, 24, 3, 3) f32, betas (N, 10) f32."""
+
+    names: np.ndarray
+    pose: np.ndarray
+    betas: np.ndarray
+    frame_ids: np.ndarray
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def validate_pose_betas(pose: Any, betas: Any, where: str, *, batched: bool = True):
+    """Check shapes, finiteness and that the poses are rotations; return float32 copies.
+
+    pose (N, 24, 3, 3) and betas (N, 10) when `batched`, else (24, 3, 3) and (10,) (a
+    (1, 10) betas row as written by savemat is accepted). Raises WeakLabelError naming `where`.
+    """
+    try:
+        pose = np.asarray(pose, dtype=np.float64)
+        betas = np.asarray(betas, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise WeakLabelError(f"{where}: pose/betas are not numeric arrays ({err})") from None
+    if not batched:
+        if betas.shape == (1, NUM_BETAS):
+            betas = betas[0]
+        if pose.shape == (1, NUM_JOINTS, 3, 3):
+            pose = pose[0]
+        pose, betas = pose[None], betas[None]
+    if pose.ndim != 4 or pose.shape[1:] != (NUM_JOINTS, 3, 3):
+        expected = "(N, 24, 3, 3)" if batched else "(24, 3, 3)"
+        raise WeakLabelError(f"{where}: 'pose' has shape {pose.shape[int(not batched):]}, "
+                             f"expected {expected} rotation matrices")
+    if betas.shape != (pose.shape[0], NUM_BETAS):
+        expected = f"({pose.shape[0]}, 10)" if batched else "(10,)"
+        raise WeakLabelError(f"{where}: 'betas' has shape {betas.shape[int(not batched):]}, "
+                             f"expected {expected}")
+    for key, value in (("pose", pose), ("betas", betas)):
+        bad = ~np.isfinite(value).reshape(len(value), -1).all(axis=1)
+        if bad.any():
+            raise WeakLabelError(f"{where}: {key!r} has NaN or inf in {int(bad.sum())} frame(s) "
+                                 f"(first: frame {int(np.argmax(bad))})")
+    gram = np.einsum("...ji,...jk->...ik", pose, pose)
+    error = np.abs(gram - np.eye(3)).max(axis=(-2, -1))
+    det = np.linalg.det(pose)
+    bad = (error > ROTATION_TOLERANCE) | (det < 0)
+    if bad.any():
+        frame, joint = np.argwhere(bad)[0]
+        raise WeakLabelError(
+            f"{where}: 'pose' holds {int(bad.sum())} matrices that are not rotations (first: "
+            f"frame {frame}, joint {joint}, |R^T R - I| = {error[frame, joint]:.3g}, "
+            f"det = {det[frame, joint]:.3g}); expected 24 rotation matrices per frame")
+    pose, betas = pose.astype(np.float32), betas.astype(np.float32)
+    return (pose, betas) if batched else (pose[0], betas[0])
+
+
+def _normalise_name(name: str) -> str:
+    return str(name).replace("\\", "/").strip("/")
+
+
+# --------------------------------------------------------------------------- .npz / .mat
+
+
+def save_weak_labels(path, names: Sequence[str], pose, betas, *, frame_ids=None,
+                     meta: Mapping | None = None) -> str:
+    """Write our weak-label .npz (validated); returns the path written."""
+    path = os.fspath(path)
+    pose, betas = validate_pose_betas(pose, betas, path)
+    names = np.asarray([_normalise_name(n) for n in names], dtype=str)
+    if names.shape != (len(pose),):
+        raise WeakLabelError(f"{path}: {len(names)} names for {len(pose)} poses")
+    if len(set(names.tolist())) != len(names):
+        raise WeakLabelError(f"{path}: frame names are not unique")
+    frame_ids = (np.full(len(pose), -1, np.int64) if frame_ids is None
+                 else np.asarray(frame_ids, np.int64))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:  # an open file keeps np.savez from appending ".npz"
+        np.savez(f, names=names, pose=pose, betas=betas, frame_ids=frame_ids,
+                 meta=np.asarray(json.dumps(dict(meta or {}))))
+    return path
+
+
+def _loadmat(path: str) -> dict:
+    import scipy.io
+
+    try:
+        return scipy.io.loadmat(path)
+    except Exception as err:  # noqa: BLE001 - scipy raises many types for a bad file
+        raise WeakLabelError(f"{path}: cannot read as a MATLAB .mat file ({err})") from None
+
+
+def _mat_field(data: Mapping, key: str, path: str) -> np.ndarray:
+    if key not in data:
+        present = sorted(k for k in data if not k.startswith("__"))
+        raise WeakLabelError(f"{path}: field {key!r} is missing (fields present: {present})")
+    return np.asarray(data[key])
+
+
+def _mat_names(data: Mapping, path: str, n: int) -> list[str]:
+    raw = _mat_field(data, "names", path).ravel()
+
+    def unwrap(x):
+        # MATLAB cell arrays load as nested object arrays of 1-element string arrays.
+        while isinstance(x, np.ndarray):
+            x = x.ravel()[0] if x.size else ""
+        return str(x).strip()
+
+    names = [unwrap(x) for x in raw]
+    if len(names) != n:
+        raise WeakLabelError(f"{path}: field 'names' has {len(names)} entries for {n} poses")
+    return names
+
+
+def load_weak_labels(path) -> WeakLabels:
+    """Load weak labels from our .npz, one .mat, or a folder of per-frame .mat files.
+
+    Raises WeakLabelError naming the file and field on a missing file, missing field, wrong
+    shape, NaN/inf, or a pose that is not made of rotation matrices.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        return _load_mat_folder(path)
+    if not os.path.isfile(path):
+        raise WeakLabelError(f"weak-label file {path!r} does not exist")
+    if path.endswith(".npz"):
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except Exception as err:  # noqa: BLE001
+            raise WeakLabelError(f"{path}: cannot read as .npz ({err})") from None
+        for key in ("names", "pose", "betas"):
+            if key not in arrays:
+                raise WeakLabelError(f"{path}: key {key!r} is missing "
+                                     f"(keys present: {sorted(arrays)})")
+        pose, betas = validate_pose_betas(arrays["pose"], arrays["betas"], path)
+        names = np.asarray([_normalise_name(n) for n in arrays["names"].tolist()], dtype=str)
+        if names.shape != (len(pose),):
+            raise WeakLabelError(f"{path}: key 'names' has shape {arrays['names'].shape}, "
+                                 f"expected ({len(pose)},)")
+        frame_ids = arrays.get("frame_ids", np.full(len(pose), -1, np.int64)).astype(np.int64)
+        return WeakLabels(names, pose, betas, frame_ids, path)
+    if path.endswith(".mat"):
+        data = _loadmat(path)
+        pose = _mat_field(data, "pose", path)
+        betas = _mat_field(data, "betas", path)
+        if pose.ndim == 4:
+            pose, betas = validate_pose_betas(pose, betas, path)
+            names = _mat_names(data, path, len(pose))
+        else:
+            one_pose, one_betas = validate_pose_betas(pose, betas, path, batched=False)
+            pose, betas = one_pose[None], one_betas[None]
+            names = [Path(path).stem]
+        return WeakLabels(np.asarray([_normalise_name(n) for n in names], dtype=str), pose,
+                          betas, np.full(len(pose), -1, np.int64), path)
+    raise WeakLabelError(f"{path}: unknown weak-label format; expected .npz, .mat or a folder "
+                         "of per-frame .mat files")
+
+
+def _load_mat_folder(folder: str) -> WeakLabels:
+    files = sorted(Path(folder).rglob("*.mat"))
+    if not files:
+        raise WeakLabelError(f"weak-label folder {folder!r} holds no .mat files")
+    names, poses, betas = [], [], []
+    for file in files:
+        data = _loadmat(str(file))
+        pose, beta = validate_pose_betas(_mat_field(data, "pose", str(file)),
+                                         _mat_field(data, "betas", str(file)), str(file),
+                                         batched=False)
+        names.append(file.relative_to(folder).with_suffix("").as_posix())
+        poses.append(pose)
+        betas.append(beta)
+    return WeakLabels(np.asarray(names, dtype=str), np.stack(poses), np.stack(betas),
+                      np.full(len(names), -1, np.int64), folder)
+
+
+def match_weak_labels(labels: WeakLabels, frame_names: Sequence[str], *, where: str = ""):
+    """Align weak labels to frames by the longest common "/"-separated path suffix.
+
+    A label named "seq1/000012" matches the frame "subject3/seq1/000012"; a label name that
+    fits several frames, or a frame that fits several labels equally well, is an error.
+
+    Returns pose (N, 24, 3, 3), betas (N, 10) (identity / zeros where unmatched) and
+    has_weak (N,) bool for the N frames.
+    """
+    n = len(frame_names)
+    frame_parts = [_normalise_name(f).split("/") for f in frame_names]
+    by_suffix: dict[tuple[str, ...], list[int]] = {}
+    depth = max((len(p) for p in frame_parts), default=0)
+    for i, parts in enumerate(frame_parts):
+        for k in range(1, len(parts) + 1):
+            by_suffix.setdefault(tuple(parts[-k:]), []).append(i)
+    assigned = np.full(n, -1, np.int64)
+    for j, name in enumerate(labels.names.tolist()):
+        parts = tuple(_normalise_name(name).split("/"))
+        parts = parts[-depth:] if len(parts) > depth else parts
+        # The label may carry extra leading folders (an absolute PARE path): drop them until
+        # the remaining suffix names frames.
+        hits: list[int] = []
+        while parts and not hits:
+            hits = by_suffix.get(parts, [])
+            if not hits:
+                parts = parts[1:]
+        if len(hits) > 1:
+            raise WeakLabelError(f"{labels.source}: weak label {name!r} matches {len(hits)} "
+                                 f"frames of {where or 'the dataset'} (e.g. "
+                                 f"{'/'.join(frame_parts[hits[0]])!r}); give fuller names")
+        if hits:
+            i = hits[0]
+            if assigned[i] >= 0:
+                raise WeakLabelError(f"{labels.source}: frame {'/'.join(frame_parts[i])!r} "
+                                     f"matches two weak labels ({labels.names[assigned[i]]!r} "
+                                     f"and {name!r})")
+            assigned[i] = j
+    has = assigned >= 0
+    pose = np.broadcast_to(np.eye(3, dtype=np.float32), (n, NUM_JOINTS, 3, 3)).copy()
+    betas = np.zeros((n, NUM_BETAS), np.float32)
+    pose[has] = labels.pose[assigned[has]]
+    betas[has] = labels.betas[assigned[has]]
+    return pose, betas, has
+
+
+# --------------------------------------------------------------------------- joblib
+
+
+class _JoblibArrayWrapper:
+    """Stands in for joblib.numpy_pickle.NumpyArrayWrapper: array metadata in the pickle,
+    raw array bytes right after it in the stream."""
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
+
+class _JoblibUnpickler(pickle._Unpickler):  # the pure-Python one lets us hook BUILD
+    def __init__(self, file, path):
+        super().__init__(file, encoding="latin1")
+        self._path = path
+
+    def find_class(self, module, name):
+        if module.startswith("joblib.numpy_pickle"):
+            if name == "NumpyArrayWrapper":
+                return _JoblibArrayWrapper
+            raise WeakLabelError(f"{self._path}: joblib object {name!r} (from joblib < 0.10) is "
+                                 "not supported; re-save it with a current joblib or pickle")
+        return super().find_class(module, name)
+
+    def load_build(self):
+        super().load_build()
+        if isinstance(self.stack[-1], _JoblibArrayWrapper):
+            self.stack[-1] = self._read_array(self.stack[-1])
+
+    dispatch = dict(pickle._Unpickler.dispatch)
+    dispatch[pickle.BUILD[0]] = load_build
+
+    def _read_array(self, wrapper):
+        dtype = np.dtype(wrapper.dtype)
+        shape = tuple(wrapper.shape)
+        if dtype.hasobject:
+            return pickle.load(self._file_for_nested())
+        if getattr(wrapper, "numpy_array_alignment_bytes", None) is not None:
+            padding = int.from_bytes(self.read(1), "little")
+            self.read(padding)
+        count = int(np.prod(shape, dtype=np.int64))
+        data = self.read(count * dtype.itemsize)
+        if len(data) != count * dtype.itemsize:
+            raise WeakLabelError(f"{self._path}: truncated joblib array data")
+        array = np.frombuffer(data, dtype=dtype, count=count).copy()
+        if getattr(wrapper, "order", "C") == "F":
+            return array.reshape(shape[::-1]).transpose()
+        return array.reshape(shape)
+
+    def _file_for_nested(self):
+        unpickler = self
+
+        class _Reader(io.RawIOBase):
+            def readable(self):
+                return True
+
+            def readinto(self, buffer):
+                data = unpickler.read(len(buffer))
+                buffer[:len(data)] = data
+                return len(data)
+
+            def readline(self, size=-1):
+                return unpickler.readline()
+
+        return io.BufferedReader(_Reader(), buffer_size=1)
+
+
+def load_joblib_pickle(path) -> Any:
+    """Load a joblib.dump file (uncompressed, zlib, gzip, bz2 or xz) or a plain pickle."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise WeakLabelError(f"PARE output {path!r} does not exist")
+    with open(path, "rb") as f:
+        raw = f.read()
+    if raw[:2] == b"\x1f\x8b":
+        raw = gzip.decompress(raw)
+    elif raw[:1] == b"\x78":
+        raw = zlib.decompress(raw)
+    elif raw[:3] == b"BZh":
+        raw = bz2.decompress(raw)
+    elif raw[:6] == b"\xfd7zXZ\x00":
+        raw = lzma.decompress(raw)
+    elif raw[:4] == b"\x04\x22\x4d\x18":
+        raise WeakLabelError(f"{path}: lz4-compressed joblib files need the lz4 package; "
+                             "re-save it uncompressed (joblib.dump(obj, path))")
+    try:
+        return _JoblibUnpickler(io.BytesIO(raw), path).load()
+    except WeakLabelError:
+        raise
+    except Exception as err:  # noqa: BLE001
+        raise WeakLabelError(f"{path}: cannot read as a pickle or joblib file ({err})") from None
+
+
+# --------------------------------------------------------------------------- PARE
+
+
+def _axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """(..., 3) axis-angle -> (..., 3, 3); small angles use the Taylor series."""
+    rotvec = np.asarray(rotvec, np.float64)
+    theta = np.linalg.norm(rotvec, axis=-1)[..., None, None]
+    x, y, z = np.moveaxis(rotvec, -1, 0)
+    zero = np.zeros_like(x)
+    skew = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(rotvec.shape[:-1] + (3, 3))
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * skew + b * (skew @ skew)
+
+
+def _pare_pose(pose: Any, where: str, key: str) -> np.ndarray:
+    pose = np.asarray(pose, np.float64)
+    if pose.ndim == 2 and pose.shape[1] == NUM_JOINTS * 3:
+        return _axis_angle_to_matrix(pose.reshape(-1, NUM_JOINTS, 3))
+    if pose.ndim == 3 and pose.shape[1:] == (NUM_JOINTS, 9):
+        return pose.reshape(-1, NUM_JOINTS, 3, 3)
+    if pose.ndim == 4 and pose.shape[1:] == (NUM_JOINTS, 3, 3):
+        return pose
+    raise WeakLabelError(f"{where}: {key!r} has shape {pose.shape}; expected (n, 24, 3, 3) "
+                         "rotation matrices or (n, 72) axis-angle")
+
+
+def _get(mapping: Mapping, keys: Sequence[str], where: str):
+    for key in keys:
+        if key in mapping:
+            return mapping[key], key
+    raise WeakLabelError(f"{where}: none of the fields {list(keys)} is present "
+                         f"(fields: {sorted(map(str, mapping))})")
+
+
+_IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp")
+
+
+def _strip_image_suffix(name: str) -> str:
+    for ext in _IMAGE_EXTENSIONS:
+        if name.lower().endswith(ext):
+            return name[: -len(ext)]
+    return name
+
+
+def _read_pare_video(path: str, track, frame_name_format: str):
+    results = load_joblib_pickle(path)
+    if not isinstance(results, Mapping) or not results:
+        raise WeakLabelError(f"{path}: expected PARE video output, a dict keyed by track id; "
+                             f"got {type(results).__name__}")
+    if "pred_pose" in results:
+        raise WeakLabelError(f"{path}: this is a PARE image-mode pickle; pass the folder of "
+                             "such pickles instead")
+    if track is None:
+        if len(results) > 1:
+            lengths = {k: len(np.asarray(_get(v, ("frame_ids",), f"{path}[{k!r}]")[0]))
+                       for k, v in results.items()}
+            track = max(lengths, key=lengths.get)
+            warnings.warn(f"{path}: {len(results)} tracks; using the longest, {track!r} "
+                          f"({lengths[track]} frames); pass track= to choose", stacklevel=3)
+        else:
+            track = next(iter(results))
+    if track not in results:
+        raise WeakLabelError(f"{path}: no track {track!r}; tracks: {list(results)}")
+    entry = results[track]
+    where = f"{path}[track {track!r}]"
+    pose, key = _get(entry, ("pose", "pred_pose"), where)
+    pose = _pare_pose(pose, where, key)
+    betas, _ = _get(entry, ("betas", "pred_shape"), where)
+    frame_ids = np.asarray(_get(entry, ("frame_ids",), where)[0]).astype(np.int64).ravel()
+    if len(frame_ids) != len(pose):
+        raise WeakLabelError(f"{where}: {len(frame_ids)} frame_ids for {len(pose)} poses")
+    names = [frame_name_format.format(int(i)) for i in frame_ids]
+    return names, pose, np.asarray(betas), frame_ids
+
+
+def _read_pare_image_folder(folder: str):
+    files = sorted(p for p in Path(folder).rglob("*") if p.suffix in (".pkl", ".pickle"))
+    if not files:
+        raise WeakLabelError(f"PARE image-mode folder {folder!r} holds no .pkl files")
+    names, poses, betas = [], [], []
+    for file in files:
+        out = load_joblib_pickle(file)
+        where = str(file)
+        if not isinstance(out, Mapping):
+            raise WeakLabelError(f"{where}: expected a dict with pred_pose and pred_shape, got "
+                                 f"{type(out).__name__}")
+        pose, key = _get(out, ("pred_pose", "pose"), where)
+        pose = _pare_pose(np.asarray(pose).reshape((-1,) + np.asarray(pose).shape[-3:])
+                          if np.asarray(pose).ndim >= 3 else pose, where, key)
+        shape, _ = _get(out, ("pred_shape", "betas"), where)
+        shape = np.asarray(shape).reshape(-1, np.asarray(shape).shape[-1])
+        if len(pose) != 1 or len(shape) != 1:
+            raise WeakLabelError(f"{where}: {len(pose)} people detected; image-mode weak labels "
+                                 "need exactly one (pred_pose (1, 24, 3, 3))")
+        rel = file.relative_to(folder).with_suffix("").as_posix()
+        names.append(_strip_image_suffix(rel))
+        poses.append(pose[0])
+        betas.append(shape[0])
+    return names, np.stack(poses), np.stack(betas), np.full(len(names), -1, np.int64)
+
+
+def convert_pare(
+    inputs,
+    out_npz,
+    *,
+    exo_to_ego=None,
+    frame_name_format: str = "{:06d}",
+    name_prefix: str = "",
+    track=None,
+) -> WeakLabels:
+    """Convert PARE output to our weak-label .npz.
+
+    Args:
+      inputs: a PARE video-mode result file (joblib pickle keyed by track id), or a folder
+        of image-mode pickles (pred_pose (1, 24, 3, 3), pred_shape (1, 10)); a list of either
+        is concatenated.
+      out_npz: the .npz to write.
+      exo_to_ego: optional (3, 3) rotation applied on the left of every global orientation,
+        R_ego = exo_to_ego @ R_exo (the fixed exocentric-to-egocentric camera rotation).
+      frame_name_format: video mode, how a frame id becomes a frame name ("{:06d}" -> 000012).
+      name_prefix: prepended as a folder to every name ("identity/seq" -> "identity/seq/000012").
+      track: video mode, the track id to use (default: the only / the longest track).
+
+    Returns the WeakLabels written.
+    """
+    inputs_list = [inputs] if isinstance(inputs, (str, os.PathLike)) else list(inputs)
+    if not inputs_list:
+        raise WeakLabelError("convert_pare: no inputs given")
+    names, poses, betas, frame_ids = [], [], [], []
+    for item in inputs_list:
+        item = os.fspath(item)
+        if os.path.isdir(item):
+            part = _read_pare_image_folder(item)
+        elif os.path.isfile(item):
+            part = _read_pare_video(item, track, frame_name_format)
+        else:
+            raise WeakLabelError(f"PARE output {item!r} does not exist")
+        pose, beta = validate_pose_betas(part[1], part[2], item)
+        names += part[0]
+        poses.append(pose)
+        betas.append(beta)
+        frame_ids.append(part[3])
+    pose = np.concatenate(poses)
+    beta = np.concatenate(betas)
+    if exo_to_ego is not None:
+        rot = np.asarray(exo_to_ego, np.float64)
+        if rot.shape != (3, 3):
+            raise WeakLabelError(f"exo_to_ego must be a 3x3 rotation, got shape {rot.shape}")
+        if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-4 or np.linalg.det(rot) < 0:
+            raise WeakLabelError("exo_to_ego is not a rotation matrix (R^T R != I or det < 0)")
+        pose = pose.copy()
+        pose[:, 0] = np.einsum("ij,njk->nik", rot, pose[:, 0].astype(np.float64))
+    prefix = _normalise_name(name_prefix)
+    names = [f"{prefix}/{n}" if prefix else n for n in names]
+    meta = {"converted_from": [os.fspath(i) for i in inputs_list],
+            "exo_to_ego": None if exo_to_ego is None else np.asarray(exo_to_ego).tolist(),
+            "frame_name_format": frame_name_format, "name_prefix": name_prefix,
+            "track": None if track is None else str(track)}
+    save_weak_labels(out_npz, names, pose, beta, frame_ids=np.concatenate(frame_ids), meta=meta)
+    return load_weak_labels(out_npz)

@@ -1,0 +1,242 @@
+"""Conditional DDPM in latent (pose) space as pure functions (paper Section III.B).
+
+Conventions
+-----------
+- Steps are integers ``t`` in ``1..T`` as in the paper; schedule arrays are indexed ``t - 1``.
+- ``z`` is any array whose last axis is the latent (for EgoHMR the flattened 6D pose, 144 or
+  54 numbers); leading axes are batch axes.
+- ``eps_fn(z_t, cond, t)`` follows the argument order of the paper's
+  ``epsilon_theta(z_t, x, t)``; ``cond`` is an arbitrary pytree (EgoHMR passes a feature
+  vector) and ``t`` is a scalar int32 step in ``1..T`` (the denoiser broadcasts it).
+
+Schedules
+---------
+- ``"paper"``: T steps, betas linear from 1e-4 to 0.02 (paper and authors' code). With T = 10
+  this leaves alpha_bar_T ~ 0.90, i.e. a training sample keeps ~95 % of its signal at t = T
+  while sampling starts from pure N(0, I) (see FACTS.md); offered because it is the paper's.
+- ``"linear"``: the same with ``beta_start`` / ``beta_end`` of your choice.
+- ``"cosine"``: Nichol & Dhariwal (2021), s = 0.008, betas clipped to ``max_beta``;
+  alpha_bar_T ~ 0, so the start distribution N(0, I) matches the forward process.
+
+Sampling variance (``variance=`` of :func:`make_schedule`), stored as the per-step std
+``sigmas``:
+
+- ``"beta"`` (default, Eq. 7): sigma_t^2 = beta_t.
+- ``"posterior"``: sigma_t^2 = beta_t (1 - alpha_bar_{t-1}) / (1 - alpha_bar_t), which is 0
+  at t = 1.
+- ``"authors"``: the authors' code: beta_t for t > 1 and the posterior variance of step 2 at
+  t = 1 (DDPM's "fixedlarge").
+
+``final_noise=False`` drops the noise of the last step (t = 1), which is what the authors'
+code does; Eq. 7 as printed adds it (default True).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+SCHEDULE_KINDS = ("paper", "linear", "cosine")
+VARIANCE_KINDS = ("beta", "posterior", "authors")
+
+
+@struct.dataclass
+class Schedule:
+    """Noise schedule; every array has shape (T,) and is indexed ``t - 1`` for step t.
+
+    betas: beta_t.  alphas: 1 - beta_t.  alpha_bars: prod_{s<=t} alpha_s.
+    sigmas: std of the noise added by the reverse step t (see the module docstring).
+    """
+
+    betas: jax.Array
+    alphas: jax.Array
+    alpha_bars: jax.Array
+    sigmas: jax.Array
+
+    @property
+    def num_steps(self) -> int:
+        return self.betas.shape[0]
+
+
+def _cosine_betas(T: int, s: float, max_beta: float) -> list[float]:
+    def f(t):
+        return math.cos((t / T + s) / (1 + s) * math.pi / 2) ** 2
+
+    return [min(1.0 - f(t + 1) / f(t), max_beta) for t in range(T)]
+
+
+def make_schedule(
+    kind: str = "paper",
+    T: int = 10,
+    *,
+    variance: str = "beta",
+    final_noise: bool = True,
+    beta_start: float = 1e-4,
+    beta_end: float = 0.02,
+    cosine_s: float = 0.008,
+    max_beta: float = 0.999,
+    dtype: Any = jnp.float32,
+) -> Schedule:
+    """Build a :class:`Schedule` of T steps.
+
+    Args:
+      kind: "paper" (linear 1e-4..0.02, the arguments beta_start/beta_end are ignored),
+        "linear" (linear beta_start..beta_end) or "cosine".
+      T: number of diffusion steps (paper: 10).
+      variance: "beta" | "posterior" | "authors"; see the module docstring.
+      final_noise: add noise at the last reverse step t = 1 (Eq. 7: yes).
+      dtype: float dtype of the arrays (float64 works when x64 is enabled).
+    Computed in float64 with numpy-free Python math and cast once, so float32 and float64
+    schedules agree to float32 precision.
+    """
+    if kind not in SCHEDULE_KINDS:
+        raise ValueError(f"unknown schedule kind {kind!r}; expected one of {SCHEDULE_KINDS}")
+    if variance not in VARIANCE_KINDS:
+        raise ValueError(f"unknown variance {variance!r}; expected one of {VARIANCE_KINDS}")
+    if not isinstance(T, int) or T < 1:
+        raise ValueError(f"the number of diffusion steps T must be a positive int; got {T!r}")
+    if kind == "paper":
+        beta_start, beta_end = 1e-4, 0.02
+    if kind in ("paper", "linear"):
+        if not 0.0 < beta_start <= beta_end < 1.0:
+            raise ValueError(
+                f"linear schedule needs 0 < beta_start <= beta_end < 1; got {beta_start}, {beta_end}"
+            )
+        betas = [beta_start + (beta_end - beta_start) * i / max(T - 1, 1) for i in range(T)]
+    else:
+        betas = _cosine_betas(T, cosine_s, max_beta)
+
+    alphas = [1.0 - b for b in betas]
+    alpha_bars = []
+    running = 1.0
+    for a in alphas:
+        running *= a
+        alpha_bars.append(running)
+    alpha_bars_prev = [1.0] + alpha_bars[:-1]
+    posterior = [b * (1.0 - ap) / (1.0 - ab) for b, ap, ab in zip(betas, alpha_bars_prev, alpha_bars)]
+    if variance == "beta":
+        var = list(betas)
+    elif variance == "posterior":
+        var = posterior
+    else:
+        var = [posterior[1] if T > 1 else posterior[0]] + betas[1:]
+    sigmas = [math.sqrt(v) for v in var]
+    if not final_noise:
+        sigmas[0] = 0.0
+
+    def arr(x):
+        return jnp.asarray(x, dtype=dtype)
+
+    return Schedule(betas=arr(betas), alphas=arr(alphas), alpha_bars=arr(alpha_bars), sigmas=arr(sigmas))
+
+
+def _at(values: jax.Array, t, like: jax.Array) -> jax.Array:
+    """values[t - 1] shaped to broadcast against ``like`` (..., D); t is () or like.shape[:-1]."""
+    t = jnp.asarray(t)
+    picked = values[t - 1].astype(like.dtype)
+    return picked[..., None]
+
+
+def q_sample(schedule: Schedule, z0: jax.Array, t, noise: jax.Array) -> jax.Array:
+    """Closed form of the forward process (Eq. 3 composed t times).
+
+    z_t = sqrt(alpha_bar_t) z0 + sqrt(1 - alpha_bar_t) noise.
+
+    Args:
+      z0: (..., D) clean latents.  t: int step(s) in 1..T, shape () or z0.shape[:-1].
+      noise: (..., D) standard normal.
+    Returns: (..., D).
+    """
+    ab = _at(schedule.alpha_bars, t, z0)
+    return jnp.sqrt(ab) * z0 + jnp.sqrt(1.0 - ab) * noise
+
+
+def reverse_step(schedule: Schedule, z_t: jax.Array, t, eps: jax.Array, noise: jax.Array) -> jax.Array:
+    """One reverse step, Eq. 7: z_{t-1} = mu_theta(z_t, t) + sigma_t * noise.
+
+    mu_theta = (z_t - beta_t / sqrt(1 - alpha_bar_t) * eps) / sqrt(1 - beta_t)   (Eq. 5)
+    and sigma_t = schedule.sigmas[t - 1] (sqrt(beta_t) for the paper's variance).
+
+    Args:
+      z_t: (..., D).  t: int step in 1..T, shape () or z_t.shape[:-1].
+      eps: (..., D) predicted noise.  noise: (..., D) standard normal.
+    Returns: z_{t-1}, (..., D).
+    """
+    beta = _at(schedule.betas, t, z_t)
+    alpha = _at(schedule.alphas, t, z_t)
+    alpha_bar = _at(schedule.alpha_bars, t, z_t)
+    sigma = _at(schedule.sigmas, t, z_t)
+    mean = (z_t - beta / jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha)
+    return mean + sigma * noise
+
+
+def sample(
+    schedule: Schedule,
+    eps_fn: Callable[[jax.Array, Any, jax.Array], jax.Array],
+    cond: Any,
+    key: jax.Array,
+    shape: tuple[int, ...],
+    *,
+    return_chain: bool = False,
+):
+    """Ancestral sampling z_T ~ N(0, I) -> z_0 with ``lax.scan`` over t = T..1.
+
+    Differentiable end to end (gradients reach whatever ``eps_fn`` closes over and ``cond``)
+    and vmappable over ``key``. ``key`` is split into one key for z_T and one noise draw per
+    step, so the same key always gives the same sample.
+
+    Args:
+      eps_fn: ``eps_fn(z_t (shape), cond, t () int32) -> (shape)``.
+      cond: conditioning pytree passed through unchanged.
+      key: PRNG key.  shape: latent shape, e.g. (B, 144).
+      return_chain: also return the chain [z_T, ..., z_0] of shape (T + 1,) + shape.
+    Returns: z_0 of ``shape`` (and the chain if asked).
+    """
+    T = schedule.num_steps
+    dtype = schedule.betas.dtype
+    key_start, key_steps = jax.random.split(key)
+    z_T = jax.random.normal(key_start, shape, dtype)
+    noises = jax.random.normal(key_steps, (T,) + tuple(shape), dtype)
+    steps = jnp.arange(T, 0, -1, dtype=jnp.int32)
+
+    def body(z_t, step_inputs):
+        t, noise = step_inputs
+        eps = eps_fn(z_t, cond, t)
+        z_prev = reverse_step(schedule, z_t, t, eps, noise)
+        return z_prev, z_prev
+
+    z_0, chain = jax.lax.scan(body, z_T, (steps, noises))
+    if return_chain:
+        return z_0, jnp.concatenate([z_T[None], chain], axis=0)
+    return z_0
+
+
+def diffuse(schedule: Schedule, z0: jax.Array, key: jax.Array):
+    """Draw the training inputs of the noise loss for clean latents z0 (..., D).
+
+    Returns (z_t, t, eps): t uniform in 1..T with shape z0.shape[:-1] (int32), eps ~ N(0, I)
+    like z0, and z_t = q_sample(schedule, z0, t, eps).
+    """
+    key_t, key_eps = jax.random.split(key)
+    t = jax.random.randint(key_t, z0.shape[:-1], 1, schedule.num_steps + 1, dtype=jnp.int32)
+    eps = jax.random.normal(key_eps, z0.shape, z0.dtype)
+    return q_sample(schedule, z0, t, eps), t, eps
+
+
+def noise_loss(eps_pred: jax.Array, eps: jax.Array, mask: jax.Array | None = None) -> jax.Array:
+    """Noise-prediction loss of Eq. 6 / Eq. 9 as a mean squared error.
+
+    The paper writes an L2 norm; like the authors' code (``F.mse_loss``) we average the
+    squared error over the latent and batch axes.
+    Args: eps_pred, eps: (..., D).  mask: optional (...) weights per example (e.g. has_weak).
+    Returns: scalar.
+    """
+    per_example = jnp.mean(jnp.square(eps_pred - eps), axis=-1)
+    if mask is None:
+        return jnp.mean(per_example)
+    mask = jnp.broadcast_to(jnp.asarray(mask, per_example.dtype), per_example.shape)
+    return jnp.sum(mask * per_example) / jnp.maximum(jnp.sum(mask), 1.0)

@@ -1,0 +1,132 @@
+"""Joint-error metrics: MPJPE, PA-MPJPE (Umeyama similarity alignment) and aggregation.
+
+All functions take joint arrays of shape (..., J, 3) in any length unit and return errors in
+the same unit (the evaluation converts metres to mm only when it writes a report). Leading
+batch dimensions are arbitrary. They accept numpy or JAX arrays and are jittable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+
+def _check_joints(pred, gt):
+    pred = jnp.asarray(pred)
+    gt = jnp.asarray(gt)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred and gt must have the same shape, got {pred.shape} and {gt.shape}")
+    if pred.ndim < 2 or pred.shape[-1] != 3:
+        raise ValueError(f"joint arrays must be (..., J, 3), got {pred.shape}")
+    dtype = jnp.result_type(pred.dtype, gt.dtype, jnp.float32)
+    return pred.astype(dtype), gt.astype(dtype)
+
+
+def joint_errors(pred, gt):
+    """Euclidean distance per joint. (..., J, 3), (..., J, 3) -> (..., J)."""
+    pred, gt = _check_joints(pred, gt)
+    return jnp.linalg.norm(pred - gt, axis=-1)
+
+
+def mpjpe(pred, gt):
+    """Mean per-joint position error without any alignment. (..., J, 3) -> (...,)."""
+    return joint_errors(pred, gt).mean(axis=-1)
+
+
+def similarity_align(pred, gt):
+    """Align `pred` to `gt` by the least-squares similarity transform (Umeyama 1991).
+
+    Finds scale s, rotation R (det R = +1, so a reflection is never used even when it would
+    fit better) and translation t minimising sum_j |s R pred_j + t - gt_j|^2, per frame.
+
+    Args:
+      pred, gt: (..., J, 3).
+    Returns:
+      (..., J, 3) the aligned prediction.
+    """
+    pred, gt = _check_joints(pred, gt)
+    mu_p = pred.mean(axis=-2, keepdims=True)
+    mu_g = gt.mean(axis=-2, keepdims=True)
+    p = pred - mu_p
+    g = gt - mu_g
+    # Cross-covariance sum_j g_j p_j^T; its SVD gives the optimal rotation.
+    cov = jnp.einsum("...ji,...jk->...ik", g, p)
+    u, sing, vt = jnp.linalg.svd(cov)
+    det_sign = jnp.sign(jnp.linalg.det(u) * jnp.linalg.det(vt))
+    # A zero determinant (degenerate, e.g. collinear joints) must not zero out the rotation.
+    det_sign = jnp.where(det_sign == 0, 1.0, det_sign).astype(pred.dtype)
+    correction = jnp.concatenate(
+        [jnp.ones(det_sign.shape + (2,), pred.dtype), det_sign[..., None]], axis=-1)
+    rot = jnp.einsum("...ij,...j,...jk->...ik", u, correction, vt)
+    var_p = jnp.sum(p * p, axis=(-2, -1))
+    tiny = jnp.finfo(pred.dtype).tiny
+    scale = jnp.sum(sing * correction, axis=-1) / jnp.maximum(var_p, tiny)
+    return scale[..., None, None] * jnp.einsum("...ik,...jk->...ji", rot, p) + mu_g
+
+
+def pa_joint_errors(pred, gt):
+    """Per-joint error after per-frame similarity alignment. (..., J, 3) -> (..., J)."""
+    return joint_errors(similarity_align(pred, gt), gt)
+
+
+def pa_mpjpe(pred, gt):
+    """Procrustes-aligned MPJPE: Umeyama similarity (scale, rotation, translation) per frame.
+
+    (..., J, 3), (..., J, 3) -> (...,) in the input's unit.
+    """
+    return pa_joint_errors(pred, gt).mean(axis=-1)
+
+
+def root_align(joints, root_indices: Sequence[int]):
+    """Subtract the mean of the `root_indices` joints (e.g. both hips). (..., J, 3) -> same."""
+    joints = jnp.asarray(joints)
+    root = joints[..., list(root_indices), :].mean(axis=-2, keepdims=True)
+    return joints - root
+
+
+def mean_by_group(values, groups, names: Sequence[str] | Mapping[int, str] | None = None) -> dict:
+    """Mean and count of `values` per group id.
+
+    Args:
+      values: (N,) per-frame numbers.
+      groups: (N,) integer group ids (e.g. action index); ids < 0 are "unknown".
+      names: a sequence (id -> names[id]) or mapping naming the groups; otherwise the id
+        itself (as a string) names the group.
+    Returns:
+      {name: {"mean": float, "count": int}} for each group present, in id order.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    groups = np.asarray(groups)
+    if values.shape != groups.shape or values.ndim != 1:
+        raise ValueError(f"values and groups must be equal-length 1-D arrays, got "
+                         f"{values.shape} and {groups.shape}")
+    out = {}
+    for gid in np.unique(groups):
+        gid = int(gid)
+        if gid < 0:
+            name = "unknown"
+        elif isinstance(names, Mapping):
+            name = names.get(gid, str(gid))
+        elif names is not None and gid < len(names):
+            name = names[gid]
+        else:
+            name = str(gid)
+        mask = groups == gid
+        out[name] = {"mean": float(values[mask].mean()), "count": int(mask.sum())}
+    return out
+
+
+def mean_per_joint(per_joint_values, joint_names: Sequence[str] | None = None) -> dict:
+    """Mean over frames of a (N, J) array -> {joint name: float}."""
+    per_joint_values = np.asarray(per_joint_values, dtype=np.float64)
+    if per_joint_values.ndim != 2:
+        raise ValueError(f"expected (N, J) per-joint values, got {per_joint_values.shape}")
+    num_joints = per_joint_values.shape[1]
+    if joint_names is None:
+        joint_names = [str(j) for j in range(num_joints)]
+    if len(joint_names) != num_joints:
+        raise ValueError(f"{len(joint_names)} joint names for {num_joints} joints")
+    means = per_joint_values.mean(axis=0)
+    return {name: float(m) for name, m in zip(joint_names, means)}

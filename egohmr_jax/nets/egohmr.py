@@ -1,0 +1,423 @@
+"""The whole EgoHMR network (paper Section III.C, Fig. 2) as one Flax Linen module.
+
+    image (B, S, S, 3) -> E_e -> x_e -> D_e: reverse chain -> pose6d_full  (B, 24, 6)
+    zoom  (B, Z, Z, 3) -> E_l -> x_l -> D_l: reverse chain -> pose6d_local (B, 9, 6)
+                                 x_l -> R -> w (B, 9);      x_e -> S -> betas (B, 10)
+    pose6d = pose6d_full with its 9 lower-body joints replaced by (1 - w) full + w local (Eq. 8)
+
+Variables:
+  'params', 'batch_stats' (the encoders' BatchNorm), and 'constants' with ``mean_betas``
+  (num_betas,), zeros at init. The trainer must overwrite ``constants/mean_betas`` with the
+  mean of the training weak betas (the authors used a licensed SMPL-era mean file).
+
+RNG streams: 'dropout' (train=True only), 'noise' (t and eps of the noise loss, only when a
+target is given), 'sample' (z_T and the per-step noise of the reverse chain).
+
+The lower-body order of the zoom branch, of ``pose6d_local`` and of ``blend_weights`` is
+LOWER_BODY_JOINTS = SMPL [0, 1, 4, 7, 10, 2, 5, 8, 11] (pelvis/global, L hip, knee, ankle,
+foot, R hip, knee, ankle, foot), as in FACTS.md. (The authors index their 9 weights in
+SMPL order instead; the weights are learned, so only the documentation differs.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Optional
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from .. import diffusion
+from ..smpl.rotations import rot6d_to_matrix
+from .denoiser import Denoiser
+from .heads import RegressionHead, ReweightHead, ShapeHead
+from .mlp import NORM_KINDS
+
+NUM_JOINTS = 24
+LOWER_BODY_JOINTS = (0, 1, 4, 7, 10, 2, 5, 8, 11)
+NUM_LOWER = len(LOWER_BODY_JOINTS)
+
+_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16, "float64": jnp.float64}
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Every size and switch of the network. Defaults are the paper-size model.
+
+    Encoders: ResNet ``encoder_stage_sizes`` / ``encoder_width`` (ResNet-50: (3, 4, 6, 3), 64),
+    features 32 * width; ``encoder_dtype`` is the compute dtype ("float32" | "bfloat16").
+    Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
+    (must equal their sum, 2048), sinusoid of ``time_embed`` channels through ``time_hidden``,
+    ``num_stages`` residual blocks with ``norm`` ("group" | "batch" | "none"), ``num_groups``,
+    ``dropout``.
+    Diffusion: ``num_steps`` T, ``schedule`` ("paper" | "linear" | "cosine", see
+    egohmr_jax.diffusion), ``beta_start`` / ``beta_end`` (linear only), ``variance``
+    ("beta" | "posterior" | "authors") and ``final_noise``.
+    Heads: ``head_hidden`` for R and S, ``num_betas``.
+    Ablations: ``use_local_branch`` False is "w/o D_l" (no zoom encoder, no local branch, w = 0);
+    ``reweight`` "fixed" is "w/o R" (w = ``fixed_weight`` everywhere a zoom image is given);
+    ``head`` "regression" replaces both diffusion models by RegressionHead (direct regression,
+    ``regression_width`` / ``regression_stages``), the non-diffusion baseline.
+    """
+
+    encoder_stage_sizes: tuple[int, ...] = (3, 4, 6, 3)
+    encoder_width: int = 64
+    encoder_dtype: str = "float32"
+
+    pose_proj: int = 512
+    feature_proj: int = 1024
+    time_embed: int = 128
+    time_hidden: int = 512
+    time_proj: int = 512
+    denoiser_width: int = 2048
+    num_stages: int = 3
+    norm: str = "group"
+    num_groups: int = 8
+    dropout: float = 0.2
+    learned_time_table: bool = False
+
+    num_steps: int = 10
+    schedule: str = "paper"
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    variance: str = "beta"
+    final_noise: bool = True
+
+    head_hidden: int = 1024
+    num_betas: int = 10
+
+    use_local_branch: bool = True
+    reweight: str = "learned"
+    fixed_weight: float = 0.5
+    head: str = "diffusion"
+    regression_width: int = 1024
+    regression_stages: int = 2
+
+    def __post_init__(self):
+        object.__setattr__(self, "encoder_stage_sizes", tuple(int(s) for s in self.encoder_stage_sizes))
+        if self.pose_proj + self.feature_proj + self.time_proj != self.denoiser_width:
+            raise ValueError(
+                "ModelConfig: denoiser_width must equal pose_proj + feature_proj + time_proj "
+                f"({self.pose_proj} + {self.feature_proj} + {self.time_proj}); got {self.denoiser_width}"
+            )
+        checks = {
+            "schedule": (self.schedule, diffusion.SCHEDULE_KINDS),
+            "variance": (self.variance, diffusion.VARIANCE_KINDS),
+            "norm": (self.norm, NORM_KINDS),
+            "reweight": (self.reweight, ("learned", "fixed")),
+            "head": (self.head, ("diffusion", "regression")),
+            "encoder_dtype": (self.encoder_dtype, tuple(_DTYPES)),
+        }
+        for key, (value, allowed) in checks.items():
+            if value not in allowed:
+                raise ValueError(f"ModelConfig.{key}: {value!r} is not one of {allowed}")
+        if not 0.0 <= self.fixed_weight <= 1.0:
+            raise ValueError(f"ModelConfig.fixed_weight must lie in [0, 1]; got {self.fixed_weight}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout must lie in [0, 1); got {self.dropout}")
+
+    @property
+    def feature_dim(self) -> int:
+        """Width of the encoder features (2048 for ResNet-50)."""
+        return 4 * self.encoder_width * 2 ** (len(self.encoder_stage_sizes) - 1)
+
+    def make_schedule(self) -> diffusion.Schedule:
+        return diffusion.make_schedule(
+            self.schedule,
+            self.num_steps,
+            variance=self.variance,
+            final_noise=self.final_noise,
+            beta_start=self.beta_start,
+            beta_end=self.beta_end,
+        )
+
+    @classmethod
+    def tiny(cls, **overrides) -> "ModelConfig":
+        """A few-thousand-parameter variant of the same code for tests and smoke runs."""
+        sizes = dict(
+            encoder_stage_sizes=(1, 1, 1, 1),
+            encoder_width=8,
+            pose_proj=16,
+            feature_proj=32,
+            time_embed=16,
+            time_hidden=16,
+            time_proj=16,
+            denoiser_width=64,
+            num_stages=1,
+            head_hidden=32,
+            regression_width=64,
+            regression_stages=1,
+        )
+        sizes.update(overrides)
+        return cls(**sizes)
+
+
+@struct.dataclass
+class Features:
+    """Encoder outputs: full (B, F) from the full image; local (B, F) from the zoom or None."""
+
+    full: jax.Array
+    local: Optional[jax.Array] = None
+
+
+@struct.dataclass
+class ModelOutput:
+    """All model outputs (B is any leading batch shape; sample_poses adds a leading K).
+
+    pose6d_full (B, 24, 6): the full-image branch.  pose6d_local (B, 9, 6) or None: the zoom
+    branch in LOWER_BODY_JOINTS order.  blend_weights (B, 9): w of Eq. 8 (0 without a zoom
+    image).  pose6d (B, 24, 6): the blended pose.  rotmat (B, 24, 3, 3): pose6d by
+    Gram-Schmidt, global orientation first.  betas (B, num_betas).
+    eps_pred_full / eps_full (B, 144) and eps_pred_local / eps_local (B, 54): the
+    noise-loss pairs when a target was given, else None.
+    """
+
+    pose6d_full: jax.Array
+    pose6d_local: Optional[jax.Array]
+    blend_weights: jax.Array
+    pose6d: jax.Array
+    rotmat: jax.Array
+    betas: jax.Array
+    eps_pred_full: Optional[jax.Array] = None
+    eps_full: Optional[jax.Array] = None
+    eps_pred_local: Optional[jax.Array] = None
+    eps_local: Optional[jax.Array] = None
+
+
+def blend_lower_body(pose6d_full: jax.Array, pose6d_local: jax.Array, weights: jax.Array) -> jax.Array:
+    """Eq. 8 on the lower body: (1 - w) full + w local on LOWER_BODY_JOINTS, full elsewhere.
+
+    Args: pose6d_full (..., 24, 6); pose6d_local (..., 9, 6); weights (..., 9) in [0, 1].
+    Returns: (..., 24, 6).
+    """
+    idx = jnp.asarray(LOWER_BODY_JOINTS)
+    w = weights[..., None].astype(pose6d_full.dtype)
+    lower = (1.0 - w) * pose6d_full[..., idx, :] + w * pose6d_local
+    return pose6d_full.at[..., idx, :].set(lower)
+
+
+def _default_encoder():
+    from .resnet import ResNet
+
+    return ResNet
+
+
+class EgoHMR(nn.Module):
+    """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``) must accept
+    ``(stage_sizes=, width=, dtype=)`` and map (B, H, W, 3) to (B, cfg.feature_dim)."""
+
+    cfg: ModelConfig
+    encoder_cls: Optional[Callable[..., nn.Module]] = None
+
+    def setup(self):
+        cfg = self.cfg
+        encoder = self.encoder_cls or _default_encoder()
+        enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=_DTYPES[cfg.encoder_dtype])
+        self.encoder_full = encoder(**enc_kwargs)
+        if cfg.use_local_branch:
+            self.encoder_local = encoder(**enc_kwargs)
+        if cfg.head == "diffusion":
+            den = dict(
+                num_steps=cfg.num_steps,
+                pose_proj=cfg.pose_proj,
+                feature_proj=cfg.feature_proj,
+                time_embed=cfg.time_embed,
+                time_hidden=cfg.time_hidden,
+                time_proj=cfg.time_proj,
+                num_stages=cfg.num_stages,
+                norm=cfg.norm,
+                num_groups=cfg.num_groups,
+                dropout=cfg.dropout,
+                learned_time_table=cfg.learned_time_table,
+            )
+            self.denoiser_full = Denoiser(out_dim=6 * NUM_JOINTS, **den)
+            if cfg.use_local_branch:
+                self.denoiser_local = Denoiser(out_dim=6 * NUM_LOWER, **den)
+        else:
+            reg = dict(
+                width=cfg.regression_width,
+                num_stages=cfg.regression_stages,
+                norm=cfg.norm,
+                num_groups=cfg.num_groups,
+                dropout=cfg.dropout,
+            )
+            self.regressor_full = RegressionHead(num_joints=NUM_JOINTS, **reg)
+            if cfg.use_local_branch:
+                self.regressor_local = RegressionHead(num_joints=NUM_LOWER, **reg)
+        if cfg.use_local_branch and cfg.reweight == "learned":
+            self.reweight_head = ReweightHead(num_weights=NUM_LOWER, hidden=cfg.head_hidden)
+        self.shape_head = ShapeHead(num_betas=cfg.num_betas, hidden=cfg.head_hidden)
+        self.mean_betas = self.variable("constants", "mean_betas", jnp.zeros, (cfg.num_betas,), jnp.float32)
+
+    # ----------------------------------------------------------------------------- encode
+    def encode(self, image: jax.Array, zoom: Optional[jax.Array] = None, *, train: bool = False) -> Features:
+        """Run the encoders. image (B, S, S, 3), zoom (B, Z, Z, 3) or None -> Features.
+
+        With train=True apply with ``mutable=['batch_stats']``.
+        """
+        _check_image(image, "image")
+        full = self.encoder_full(image, train=train)
+        local = None
+        if zoom is not None and self.cfg.use_local_branch:
+            _check_image(zoom, "zoom")
+            if zoom.shape[:-3] != image.shape[:-3]:
+                raise ValueError(f"EgoHMR: zoom batch shape {zoom.shape[:-3]} differs from image {image.shape[:-3]}")
+            local = self.encoder_local(zoom, train=train)
+        return Features(full=full, local=local)
+
+    # ----------------------------------------------------------------------------- decode
+    def _eps_fn(self, name: str, train: bool):
+        """A pure eps_fn(z_t, cond, t) closing over the current variables of denoiser ``name``.
+
+        Linen submodules cannot be called inside jax.lax.scan, so the chain applies the
+        unbound denoiser to its (traced) variables: gradients reach the parameters exactly as
+        with a direct call. Dropout inside the chain uses a fresh key per step; BatchNorm
+        (norm="batch") uses batch statistics in training and its updates inside the chain
+        are dropped (the noise-loss call updates them).
+        """
+        module = getattr(self, name)
+        if self.is_initializing() and not self.has_variable("params", name):
+            # Create the parameters before they are read below.
+            dummy_z = jnp.zeros((1, module.out_dim), jnp.float32)
+            dummy_c = jnp.zeros((1, self.cfg.feature_dim), jnp.float32)
+            module(dummy_z, dummy_c, 1, train=False)
+        variables = {col: tree[name] for col, tree in self.variables.items() if name in tree and col in ("params", "batch_stats")}
+        unbound = module.clone(parent=None, name=None)
+        dropout_key = self.make_rng("dropout") if train and self.cfg.dropout > 0 else None
+        mutable = ["batch_stats"] if train and "batch_stats" in variables else False
+
+        def eps_fn(z_t, cond, t):
+            rngs = {"dropout": jax.random.fold_in(dropout_key, t)} if dropout_key is not None else None
+            result = unbound.apply(variables, z_t, cond, t, train=train, rngs=rngs, mutable=mutable)
+            return result[0] if mutable else result
+
+        return eps_fn
+
+    def _run_chain(self, name: str, cond: jax.Array, key: jax.Array, num_joints: int, train: bool) -> jax.Array:
+        shape = cond.shape[:-1] + (num_joints, 6)
+        if self.is_initializing():
+            # init only needs the parameters (created by _eps_fn); skipping the scan keeps the
+            # compiled init small. The placeholder is the identity rotation.
+            self._eps_fn(name, train=False)
+            return jnp.broadcast_to(jnp.asarray((1.0, 0.0, 0.0, 0.0, 1.0, 0.0), cond.dtype), shape)
+        schedule = self.cfg.make_schedule()
+        z0 = diffusion.sample(schedule, self._eps_fn(name, train), cond, key, cond.shape[:-1] + (6 * num_joints,))
+        return z0.reshape(shape)
+
+    def decode(self, features: Features, *, train: bool = False) -> ModelOutput:
+        """One pose sample (and the deterministic heads) from the features.
+
+        Draws z_T and the per-step noise from rng 'sample' (diffusion head only).
+        """
+        cfg = self.cfg
+        has_local = features.local is not None and cfg.use_local_branch
+        if cfg.head == "diffusion":
+            key_full, key_local = jax.random.split(self.make_rng("sample"))
+            pose_full = self._run_chain("denoiser_full", features.full, key_full, NUM_JOINTS, train)
+            pose_local = (
+                self._run_chain("denoiser_local", features.local, key_local, NUM_LOWER, train) if has_local else None
+            )
+        else:
+            pose_full = self.regressor_full(features.full, train=train)
+            pose_local = self.regressor_local(features.local, train=train) if has_local else None
+
+        batch_shape = features.full.shape[:-1]
+        if not has_local:
+            weights = jnp.zeros(batch_shape + (NUM_LOWER,), pose_full.dtype)
+            pose = pose_full
+        else:
+            if cfg.reweight == "learned":
+                weights = self.reweight_head(features.local).astype(pose_full.dtype)
+            else:
+                weights = jnp.full(batch_shape + (NUM_LOWER,), cfg.fixed_weight, pose_full.dtype)
+            pose = blend_lower_body(pose_full, pose_local, weights)
+
+        betas = self.shape_head(features.full, self.mean_betas.value)
+        return ModelOutput(
+            pose6d_full=pose_full,
+            pose6d_local=pose_local,
+            blend_weights=weights,
+            pose6d=pose,
+            rotmat=rot6d_to_matrix(pose),
+            betas=betas,
+        )
+
+    # ----------------------------------------------------------------------------- train
+    def __call__(
+        self,
+        image: jax.Array,
+        zoom: Optional[jax.Array] = None,
+        *,
+        train: bool,
+        target_pose6d: Optional[jax.Array] = None,
+    ) -> ModelOutput:
+        """Training forward: encoders, noise-loss terms (when a target is given), the full
+        T-step reverse chain (differentiable), reweight + blend, shape head.
+
+        Args:
+          image (B, S, S, 3), zoom (B, Z, Z, 3) or None, normalised floats.
+          target_pose6d: (B, 24, 6) 6D diffusion target (weak labels, with the target noise
+            already added, see losses.diffusion_target); the local target is its
+            LOWER_BODY_JOINTS rows.
+        """
+        features = self.encode(image, zoom, train=train)
+        out = self.decode(features, train=train)
+        if target_pose6d is None or self.cfg.head != "diffusion":
+            return out
+        batch_shape = features.full.shape[:-1]
+        if target_pose6d.shape != batch_shape + (NUM_JOINTS, 6):
+            raise ValueError(
+                f"EgoHMR: target_pose6d must have shape {batch_shape + (NUM_JOINTS, 6)}; got {target_pose6d.shape}"
+            )
+        schedule = self.cfg.make_schedule()
+        key_full, key_local = jax.random.split(self.make_rng("noise"))
+        # One t per example shared by both branches, as in the authors' code.
+        z0_full = target_pose6d.reshape(batch_shape + (6 * NUM_JOINTS,)).astype(schedule.betas.dtype)
+        z_t, t, eps_full = diffusion.diffuse(schedule, z0_full, key_full)
+        eps_pred_full = self.denoiser_full(z_t, features.full, t, train=train)
+        eps_pred_local = eps_local = None
+        if features.local is not None and self.cfg.use_local_branch:
+            z0_local = target_pose6d[..., jnp.asarray(LOWER_BODY_JOINTS), :].reshape(batch_shape + (6 * NUM_LOWER,))
+            eps_local = jax.random.normal(key_local, z0_local.shape, z0_local.dtype)
+            z_t_local = diffusion.q_sample(schedule, z0_local.astype(schedule.betas.dtype), t, eps_local)
+            eps_pred_local = self.denoiser_local(z_t_local, features.local, t, train=train)
+        return out.replace(
+            eps_pred_full=eps_pred_full, eps_full=eps_full, eps_pred_local=eps_pred_local, eps_local=eps_local
+        )
+
+
+def _check_image(x: jax.Array, name: str) -> None:
+    if x.ndim < 4 or x.shape[-1] != 3:
+        raise ValueError(f"EgoHMR: {name} must have shape (B, H, W, 3); got {x.shape}")
+
+
+def sample_poses(
+    model: EgoHMR,
+    variables: Any,
+    image: jax.Array,
+    zoom: Optional[jax.Array],
+    key: jax.Array,
+    num_samples: int,
+) -> ModelOutput:
+    """K = num_samples pose hypotheses per image: encoders once, jax.vmap(decode) over K keys.
+
+    Eval mode (train=False). Returns a ModelOutput whose arrays have a leading K axis,
+    e.g. rotmat (K, B, 24, 3, 3); blend_weights and betas are the same for every sample.
+    """
+    features = model.apply(variables, image, zoom, train=False, method=EgoHMR.encode)
+    keys = jax.random.split(key, num_samples)
+
+    def one(sample_key):
+        return model.apply(variables, features, train=False, method=EgoHMR.decode, rngs={"sample": sample_key})
+
+    return jax.vmap(one)(keys)
+
+
+def init_variables(model: EgoHMR, key: jax.Array, image_size: int = 384, zoom_size: int = 56, batch: int = 1):
+    """model.init on zero images of the given sizes, with every rng stream derived from key."""
+    keys = dict(zip(("params", "dropout", "noise", "sample"), jax.random.split(key, 4)))
+    image = jnp.zeros((batch, image_size, image_size, 3), jnp.float32)
+    zoom = jnp.zeros((batch, zoom_size, zoom_size, 3), jnp.float32)
+    return model.init(keys, image, zoom, train=False)

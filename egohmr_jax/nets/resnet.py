@@ -1,0 +1,158 @@
+"""ResNet encoder (bottleneck, V1.5) laid out so torchvision ImageNet weights load exactly.
+
+The module tree mirrors torchvision's parameter names so that `egohmr_jax.weights` can map a
+state dict one-to-one:
+
+    torchvision                 Flax path (in 'params' / 'batch_stats')
+    conv1, bn1                  conv1, bn1
+    layer{s}.{b}.conv{k}        layer{s}_{b}/conv{k}
+    layer{s}.{b}.bn{k}          layer{s}_{b}/bn{k}
+    layer{s}.{b}.downsample.0   layer{s}_{b}/downsample_conv
+    layer{s}.{b}.downsample.1   layer{s}_{b}/downsample_bn
+
+Padding is explicit and symmetric like torch's: Flax 'SAME' pads (0, 1) for a stride-2 3x3
+convolution and the stem max-pool where torch pads (1, 1), which shifts every feature map
+by one pixel and breaks parity with imported weights.
+
+The input is expected to be normalised already (ImageNet mean/std for torchvision weights);
+normalisation lives in the data transforms so the encoder stays a pure function of pixels.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+# torchvision's BatchNorm2d defaults, written in Flax's convention (momentum is the weight of
+# the old running average, i.e. 1 - torch's 0.1).
+BN_MOMENTUM = 0.9
+BN_EPSILON = 1e-5
+
+# Output channels of a bottleneck are EXPANSION times its inner width.
+EXPANSION = 4
+
+
+def _conv(
+    features: int, kernel: int, stride: int, name: str, dtype: Any, param_dtype: Any
+) -> nn.Conv:
+    pad = kernel // 2
+    return nn.Conv(
+        features,
+        (kernel, kernel),
+        strides=(stride, stride),
+        padding=((pad, pad), (pad, pad)),
+        use_bias=False,
+        dtype=dtype,
+        param_dtype=param_dtype,
+        # He-normal fan-out, as torchvision initialises its convolutions.
+        kernel_init=nn.initializers.variance_scaling(2.0, "fan_out", "normal"),
+        name=name,
+    )
+
+
+def _batch_norm(
+    train: bool, name: str, dtype: Any, param_dtype: Any, zero_scale: bool = False
+) -> nn.BatchNorm:
+    return nn.BatchNorm(
+        use_running_average=not train,
+        momentum=BN_MOMENTUM,
+        epsilon=BN_EPSILON,
+        dtype=dtype,
+        param_dtype=param_dtype,
+        scale_init=nn.initializers.zeros if zero_scale else nn.initializers.ones,
+        name=name,
+    )
+
+
+class Bottleneck(nn.Module):
+    """1x1 -> 3x3 (carries the stride, V1.5) -> 1x1 bottleneck with a projection shortcut.
+
+    Input (B, H, W, C); output (B, H / stride, W / stride, EXPANSION * width).
+    """
+
+    width: int
+    stride: int = 1
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
+        out_features = EXPANSION * self.width
+        conv = partial(_conv, dtype=self.dtype, param_dtype=self.param_dtype)
+        norm = partial(_batch_norm, train, dtype=self.dtype, param_dtype=self.param_dtype)
+        y = nn.relu(norm("bn1")(conv(self.width, 1, 1, "conv1")(x)))
+        y = nn.relu(norm("bn2")(conv(self.width, 3, self.stride, "conv2")(y)))
+        # Zero scale makes every residual block start as the identity (Goyal et al. 2017),
+        # which keeps a freshly initialised deep encoder's activations bounded.
+        y = norm("bn3", zero_scale=True)(conv(out_features, 1, 1, "conv3")(y))
+
+        if x.shape[-1] != out_features or self.stride != 1:
+            x = conv(out_features, 1, self.stride, "downsample_conv")(x)
+            x = norm("downsample_bn")(x)
+        return nn.relu(x + y)
+
+
+class ResNet(nn.Module):
+    """Bottleneck ResNet encoder returning globally average-pooled features.
+
+    Attributes:
+      stage_sizes: blocks per stage; (3, 4, 6, 3) is ResNet-50.
+      width: inner width of the first stage (64 for ResNet-50); stage i uses width * 2**i.
+      dtype: compute dtype; bfloat16 with float32 params gives mixed-precision compute
+        (BatchNorm statistics are reduced in float32 either way).
+      param_dtype: dtype of params and batch_stats (float32; float64 needs jax x64 mode).
+
+    Call: `__call__(x, train)` with x of shape (..., H, W, 3), float, already normalised.
+    `train=True` uses batch statistics and updates 'batch_stats' (apply with
+    `mutable=['batch_stats']`); `train=False` uses the running averages.
+    Returns (..., EXPANSION * width * 2**(len(stage_sizes) - 1)) features, 2048 for ResNet-50
+    (32 * width for four stages), in float32 or wider (float64 when dtype is float64).
+    """
+
+    stage_sizes: Sequence[int] = (3, 4, 6, 3)
+    width: int = 64
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    @property
+    def num_features(self) -> int:
+        return EXPANSION * self.width * 2 ** (len(self.stage_sizes) - 1)
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
+        if x.ndim < 4 or x.shape[-1] != 3:
+            raise ValueError(f"ResNet expects images of shape (..., H, W, 3); got {x.shape}")
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            raise ValueError(
+                f"ResNet expects normalised float images; got dtype {x.dtype} "
+                "(convert and normalise in the data transforms)"
+            )
+        batch_shape = x.shape[:-3]
+        x = x.reshape((-1,) + x.shape[-3:]).astype(self.dtype)
+
+        x = _conv(self.width, 7, 2, "conv1", self.dtype, self.param_dtype)(x)
+        x = nn.relu(_batch_norm(train, "bn1", self.dtype, self.param_dtype)(x))
+        # Padding with -inf (Flax's max_pool default) matches torch's implicit padding.
+        x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+
+        for stage, num_blocks in enumerate(self.stage_sizes):
+            for block in range(num_blocks):
+                x = Bottleneck(
+                    width=self.width * 2**stage,
+                    stride=2 if stage > 0 and block == 0 else 1,
+                    dtype=self.dtype,
+                    param_dtype=self.param_dtype,
+                    name=f"layer{stage + 1}_{block}",
+                )(x, train)
+
+        # Pool in at least float32 so bfloat16 compute does not cost the heads precision.
+        pool_dtype = jnp.promote_types(jnp.promote_types(self.dtype, self.param_dtype), jnp.float32)
+        features = jnp.mean(x.astype(pool_dtype), axis=(1, 2))
+        return features.reshape(batch_shape + features.shape[-1:])
+
+
+ResNet50 = partial(ResNet, stage_sizes=(3, 4, 6, 3), width=64)
+ResNetTiny = partial(ResNet, stage_sizes=(1, 1, 1, 1), width=8)

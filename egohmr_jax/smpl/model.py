@@ -1,0 +1,622 @@
+"""The SMPL body model as a JAX pytree, with a pure, jittable forward pass.
+
+Linear blend skinning (Loper et al. 2015), in metres:
+
+1. ``v_shaped = v_template + shapedirs . betas``
+2. rest joints ``J = J_template + J_shapedirs . betas`` (both precomputed from J_regressor)
+3. ``v_posed = v_shaped + posedirs . (R_j - I)_{j >= 1}``  (207 pose-blend features)
+4. forward kinematics on ``[R_j | J_j - J_parent(j)]``, one batched step per tree level
+5. ``v = sum_j W_vj A_j [v_posed; 1]`` with ``A_j = [R_j^world | t_j^world - R_j^world J_j]``
+
+Performance notes (measured by ``bin/bench_smpl.py``):
+
+* FK runs by depth level: 8 batched steps for SMPL instead of 23 sequential ones.
+* The per-vertex 4x4 transforms (B, V, 4, 4) are never built. When every vertex is bound
+  to at most ``MAX_SPARSE_INFLUENCES`` joints (the blend weights of a rigged mesh are
+  sparse), skinning gathers the few joint transforms of each vertex: exact, and several
+  times cheaper than the dense ``W @ A``. Dense weights use ``W @ A`` laid out as
+  (B, 12, V) and an elementwise apply.
+* The joints-only path (:func:`forward_joints`) touches no vertex data at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import rotations as rot
+from .skeletons import SMPL_PARENTS, SMPL_TOE_VERTICES, depth_levels
+
+__all__ = [
+    "SMPLModel",
+    "SMPLOutput",
+    "SMPLFileError",
+    "model_from_arrays",
+    "forward",
+    "forward_joints",
+    "rest_joints",
+    "shaped_vertices",
+    "ROTATION_FORMATS",
+    "MAX_SPARSE_INFLUENCES",
+    "BATCH_CHUNK",
+]
+
+#: Above this many non-zero blend weights per vertex, dense skinning is cheaper.
+MAX_SPARSE_INFLUENCES = 8
+#: Larger batches run as a loop over chunks of this many bodies, so that the per-body
+#: temporaries (about 0.5 MB each in float32) stay in cache; measured faster at 1024.
+BATCH_CHUNK = 128
+#: Accepted values of the ``rotation`` argument of :func:`forward`.
+ROTATION_FORMATS = ("matrix", "axis_angle", "rot6d")
+_ROOT_SENTINELS = (-1, 4294967295)
+# Vertex count of SMPL's own mesh, for which we know good toe vertices.
+_SMPL_NUM_VERTICES = 6890
+# Vertices per foot for the fallback toe points of other meshes.
+_FALLBACK_TOE_VERTICES = 8
+
+
+class SMPLFileError(ValueError):
+    """A model file or array set is missing, unreadable or malformed; the message names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SMPLModel:
+    """An SMPL-format body model. A JAX pytree: arrays are leaves, the topology is static.
+
+    Shapes (V vertices, F faces, J joints, S shape components, P = 9 (J - 1)):
+
+    Attributes:
+      v_template: (V, 3) rest-pose mean-shape vertices, metres.
+      shapedirs: (V, 3, S) shape blend directions (official layout).
+      posedirs: (V, 3, P) pose-corrective directions (official layout).
+      J_regressor: (J, V) dense joint regressor.
+      weights: (V, J) skinning weights (rows sum to 1).
+      faces: (F, 3) int32 triangle vertex indices.
+      J_template: (J, 3) ``J_regressor @ v_template`` (precomputed).
+      J_shapedirs: (J, 3, S) ``J_regressor`` applied to ``shapedirs`` (precomputed).
+      skin_indices: (V, K) int32 the joints each vertex is bound to (K = max influences);
+        used only when ``sparse_skinning``.
+      skin_weights: (V, K) the matching weights (0 where a vertex has fewer than K).
+      toe_vertices: (2, T) int32 left/right toe vertex sets, or None when unknown.
+      parents: static tuple, parent of each joint (-1 for the root).
+      sparse_skinning: static bool, whether forward gathers K influences per vertex.
+    """
+
+    v_template: Any
+    shapedirs: Any
+    posedirs: Any
+    J_regressor: Any
+    weights: Any
+    faces: Any
+    J_template: Any
+    J_shapedirs: Any
+    skin_indices: Any
+    skin_weights: Any
+    toe_vertices: Any
+    parents: tuple = SMPL_PARENTS
+    sparse_skinning: bool = False
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.v_template.shape[-2])
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.parents)
+
+    @property
+    def num_betas(self) -> int:
+        return int(self.shapedirs.shape[-1])
+
+    @property
+    def dtype(self):
+        return self.v_template.dtype
+
+    @property
+    def levels(self) -> tuple[tuple[int, ...], ...]:
+        """Joints grouped by kinematic-tree depth (static)."""
+        return depth_levels(self.parents)
+
+    def astype(self, dtype) -> "SMPLModel":
+        """The same model with its float arrays cast to ``dtype``."""
+        cast = lambda a: None if a is None else jnp.asarray(a, dtype)  # noqa: E731
+        return dataclasses.replace(
+            self,
+            v_template=cast(self.v_template),
+            shapedirs=cast(self.shapedirs),
+            posedirs=cast(self.posedirs),
+            J_regressor=cast(self.J_regressor),
+            weights=cast(self.weights),
+            J_template=cast(self.J_template),
+            J_shapedirs=cast(self.J_shapedirs),
+            skin_weights=cast(self.skin_weights),
+        )
+
+
+_DATA_FIELDS = [f.name for f in dataclasses.fields(SMPLModel) if f.name not in ("parents", "sparse_skinning")]
+jax.tree_util.register_dataclass(SMPLModel, data_fields=_DATA_FIELDS, meta_fields=["parents", "sparse_skinning"])
+
+
+class SMPLOutput(NamedTuple):
+    """Result of :func:`forward`.
+
+    Attributes:
+      vertices: (..., V, 3) posed vertices, metres.
+      joints: (..., J, 3) posed joints (forward kinematics), metres.
+      joint_transforms: (..., J, 4, 4) world transform of each joint's frame: rotation =
+        accumulated global rotation, translation = the posed joint (``joints``).
+    """
+
+    vertices: Any
+    joints: Any
+    joint_transforms: Any
+
+
+# --------------------------------------------------------------------------------------
+# Construction and validation
+# --------------------------------------------------------------------------------------
+
+
+def _fail(source: str, key: str, message: str):
+    raise SMPLFileError(f"{source}: key '{key}': {message}")
+
+
+def _dense(value, source: str, key: str) -> np.ndarray:
+    if hasattr(value, "toarray") and callable(value.toarray):  # scipy sparse
+        value = value.toarray()
+    try:
+        arr = np.asarray(value)
+    except Exception as err:  # noqa: BLE001 - anything unconvertible is a format error
+        _fail(source, key, f"cannot be read as an array ({type(value).__name__}: {err})")
+    if arr.dtype == object:
+        _fail(source, key, f"holds Python objects ({type(value).__name__}), not numbers")
+    return arr
+
+
+def _float_array(arrays, key, source, ndim, dtype) -> np.ndarray:
+    arr = _dense(arrays[key], source, key)
+    if arr.ndim != ndim:
+        _fail(source, key, f"expected {ndim} dimensions, got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        _fail(source, key, f"expected numbers, got dtype {arr.dtype}")
+    arr = arr.astype(dtype)
+    if not np.all(np.isfinite(arr)):
+        _fail(source, key, "contains NaN or infinite values")
+    return arr
+
+
+def _parents_from_kintree(kintree, source: str) -> tuple[int, ...]:
+    arr = _dense(kintree, source, "kintree_table")
+    if arr.ndim != 2 or arr.shape[0] != 2 or arr.shape[1] < 1:
+        _fail(source, "kintree_table", f"expected shape (2, J), got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        if not np.all(np.equal(np.mod(arr, 1), 0)):
+            _fail(source, "kintree_table", "expected integer joint indices")
+    first = arr[0].astype(np.int64)
+    num_joints = arr.shape[1]
+    parents = []
+    for j, p in enumerate(first):
+        p = int(p)
+        if p in _ROOT_SENTINELS:
+            p = -1
+        elif not 0 <= p < num_joints:
+            _fail(source, "kintree_table", f"parent {p} of joint {j} is out of range 0..{num_joints - 1}")
+        parents.append(p)
+    children = arr[1].astype(np.int64)
+    if not np.array_equal(children, np.arange(num_joints)):
+        _fail(source, "kintree_table", "second row must list the joints 0..J-1 in order")
+    try:
+        depth_levels(parents)
+    except ValueError as err:
+        _fail(source, "kintree_table", str(err))
+    return tuple(parents)
+
+
+def _toe_vertices(arrays, source, num_vertices, weights, parents) -> np.ndarray | None:
+    if "toe_vertices" in arrays and arrays["toe_vertices"] is not None:
+        idx = _dense(arrays["toe_vertices"], source, "toe_vertices")
+        if idx.ndim != 2 or idx.shape[0] != 2 or idx.shape[1] < 1:
+            _fail(source, "toe_vertices", f"expected shape (2, K) (left row, right row), got {idx.shape}")
+        if not np.issubdtype(idx.dtype, np.integer):
+            _fail(source, "toe_vertices", f"expected integer vertex indices, got dtype {idx.dtype}")
+        if idx.min() < 0 or idx.max() >= num_vertices:
+            _fail(source, "toe_vertices", f"vertex index out of range 0..{num_vertices - 1}")
+        return idx.astype(np.int32)
+    if num_vertices == _SMPL_NUM_VERTICES and tuple(parents) == SMPL_PARENTS:
+        return np.asarray(SMPL_TOE_VERTICES, np.int32)
+    if tuple(parents) == SMPL_PARENTS:
+        # Unknown mesh with SMPL's skeleton: the vertices most strongly bound to each foot.
+        k = min(_FALLBACK_TOE_VERTICES, num_vertices)
+        left = np.argsort(-weights[:, 10], kind="stable")[:k]
+        right = np.argsort(-weights[:, 11], kind="stable")[:k]
+        return np.stack([left, right]).astype(np.int32)
+    return None
+
+
+def model_from_arrays(
+    arrays: Mapping[str, Any],
+    num_betas: int = 10,
+    source: str = "<arrays>",
+    dtype=np.float32,
+) -> SMPLModel:
+    """Build and validate an :class:`SMPLModel` from the official SMPL key names.
+
+    Args:
+      arrays: mapping with ``v_template`` (V, 3), ``shapedirs`` (V, 3, >= num_betas),
+        ``posedirs`` (V, 3, 9 (J - 1)), ``J_regressor`` (J, V) dense or scipy-sparse,
+        ``weights`` (V, J), ``f`` (F, 3), ``kintree_table`` (2, J) (root parent 4294967295
+        or -1), and optionally ``toe_vertices`` (2, K) int (left row, right row). Other keys
+        are ignored. For SMPL's 6890-vertex mesh the toe vertices default to
+        ``skeletons.SMPL_TOE_VERTICES``; for other meshes with SMPL's skeleton to the
+        ``8`` vertices most strongly bound to each foot joint.
+      num_betas: shape components to keep (the first ``num_betas``); the file may hold more.
+      source: name used in error messages (a file path).
+      dtype: float dtype of the model arrays (float32 or float64).
+    Returns:
+      The model; float arrays are ``jnp`` arrays of ``dtype``.
+    Raises:
+      SMPLFileError: naming ``source`` and the offending key.
+    """
+    if not isinstance(arrays, Mapping):
+        raise SMPLFileError(f"{source}: expected a mapping of SMPL arrays, got {type(arrays).__name__}")
+    required = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "f", "kintree_table")
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        present = ", ".join(sorted(map(str, arrays.keys()))) or "none"
+        raise SMPLFileError(f"{source}: missing key(s) {', '.join(missing)} (present: {present})")
+    dtype = np.dtype(dtype)
+    if not np.issubdtype(dtype, np.floating):
+        raise SMPLFileError(f"{source}: dtype must be a float type, got {dtype}")
+    if not isinstance(num_betas, (int, np.integer)) or num_betas < 1:
+        raise SMPLFileError(f"{source}: num_betas must be a positive integer, got {num_betas!r}")
+
+    parents = _parents_from_kintree(arrays["kintree_table"], source)
+    num_joints = len(parents)
+
+    v_template = _float_array(arrays, "v_template", source, 2, dtype)
+    if v_template.shape[1] != 3 or v_template.shape[0] < 1:
+        _fail(source, "v_template", f"expected shape (V, 3), got {v_template.shape}")
+    num_vertices = v_template.shape[0]
+
+    shapedirs = _float_array(arrays, "shapedirs", source, 3, dtype)
+    if shapedirs.shape[:2] != (num_vertices, 3):
+        _fail(source, "shapedirs", f"expected shape ({num_vertices}, 3, S), got {shapedirs.shape}")
+    if shapedirs.shape[2] < num_betas:
+        _fail(source, "shapedirs", f"has {shapedirs.shape[2]} shape components, {num_betas} were asked for")
+    shapedirs = np.ascontiguousarray(shapedirs[:, :, :num_betas])
+
+    num_pose = 9 * (num_joints - 1)
+    posedirs = _float_array(arrays, "posedirs", source, 3, dtype)
+    if posedirs.shape != (num_vertices, 3, num_pose):
+        _fail(source, "posedirs", f"expected shape ({num_vertices}, 3, {num_pose}), got {posedirs.shape}")
+
+    regressor = _float_array(arrays, "J_regressor", source, 2, dtype)
+    if regressor.shape != (num_joints, num_vertices):
+        _fail(source, "J_regressor", f"expected shape ({num_joints}, {num_vertices}), got {regressor.shape}")
+
+    weights = _float_array(arrays, "weights", source, 2, dtype)
+    if weights.shape != (num_vertices, num_joints):
+        _fail(source, "weights", f"expected shape ({num_vertices}, {num_joints}), got {weights.shape}")
+    if np.any(weights < 0):
+        _fail(source, "weights", "has negative skinning weights")
+    row_sums = weights.sum(axis=1)
+    if not np.allclose(row_sums, 1.0, atol=1e-3):
+        worst = int(np.argmax(np.abs(row_sums - 1.0)))
+        _fail(source, "weights", f"rows must sum to 1 (vertex {worst} sums to {row_sums[worst]:.4g})")
+
+    faces = _dense(arrays["f"], source, "f")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        _fail(source, "f", f"expected shape (F, 3), got {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        if faces.size and not np.all(np.equal(np.mod(faces, 1), 0)):
+            _fail(source, "f", f"expected integer vertex indices, got dtype {faces.dtype}")
+    faces = faces.astype(np.int64)
+    if faces.size and (faces.min() < 0 or faces.max() >= num_vertices):
+        _fail(source, "f", f"vertex index out of range 0..{num_vertices - 1}")
+    faces = faces.astype(np.int32)
+
+    toe_vertices = _toe_vertices(arrays, source, num_vertices, weights, parents)
+
+    # Precompute in float64 so float32 models carry no extra rounding from the regression.
+    reg64 = regressor.astype(np.float64)
+    j_template = reg64 @ v_template.astype(np.float64)
+    j_shapedirs = np.einsum("jv,vcs->jcs", reg64, shapedirs.astype(np.float64))
+
+    influences = weights != 0
+    max_influences = max(int(influences.sum(axis=1).max()), 1)
+    sparse = max_influences <= MAX_SPARSE_INFLUENCES
+    order = np.argsort(~influences, axis=1, kind="stable")[:, :max_influences]
+    skin_indices = order.astype(np.int32)
+    skin_weights = np.take_along_axis(weights, order, axis=1)
+
+    return SMPLModel(
+        v_template=jnp.asarray(v_template),
+        shapedirs=jnp.asarray(shapedirs),
+        posedirs=jnp.asarray(posedirs),
+        J_regressor=jnp.asarray(regressor),
+        weights=jnp.asarray(weights),
+        faces=jnp.asarray(faces),
+        J_template=jnp.asarray(j_template.astype(dtype)),
+        J_shapedirs=jnp.asarray(j_shapedirs.astype(dtype)),
+        skin_indices=jnp.asarray(skin_indices),
+        skin_weights=jnp.asarray(skin_weights),
+        toe_vertices=None if toe_vertices is None else jnp.asarray(toe_vertices),
+        parents=parents,
+        sparse_skinning=bool(sparse),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Forward pass
+# --------------------------------------------------------------------------------------
+
+
+def _to_matrices(x, rotation: str, name: str):
+    if rotation == "matrix":
+        if jnp.ndim(x) < 2 or jnp.shape(x)[-2:] != (3, 3):
+            raise ValueError(f"{name}: expected rotation matrices (..., 3, 3), got shape {tuple(jnp.shape(x))}")
+        return jnp.asarray(x)
+    if rotation == "axis_angle":
+        return rot.axis_angle_to_matrix(x)
+    if rotation == "rot6d":
+        return rot.rot6d_to_matrix(x)
+    raise ValueError(f"rotation: expected one of {ROTATION_FORMATS}, got {rotation!r}")
+
+
+def _prepare(model: SMPLModel, betas, body_pose, global_orient, transl, rotation: str):
+    """Validate, convert and flatten the inputs to a batch of N bodies."""
+    if not isinstance(model, SMPLModel):
+        raise TypeError(f"model: expected an SMPLModel, got {type(model).__name__}")
+    num_body = model.num_joints - 1
+    body = _to_matrices(body_pose, rotation, "body_pose")
+    root = _to_matrices(global_orient, rotation, "global_orient")
+    if body.ndim < 3 or body.shape[-3] != num_body:
+        raise ValueError(f"body_pose: expected {num_body} joint rotations (..., {num_body}, ...), got shape {tuple(jnp.shape(body_pose))}")
+    betas = jnp.asarray(betas)
+    if betas.ndim < 1:
+        raise ValueError(f"betas: expected shape (..., S), got {tuple(betas.shape)}")
+    if betas.shape[-1] > model.num_betas:
+        raise ValueError(f"betas: {betas.shape[-1]} components given, the model has {model.num_betas}")
+    shapes = [betas.shape[:-1], body.shape[:-3], root.shape[:-2]]
+    if transl is not None:
+        transl = jnp.asarray(transl)
+        if transl.ndim < 1 or transl.shape[-1] != 3:
+            raise ValueError(f"transl: expected shape (..., 3), got {tuple(transl.shape)}")
+        shapes.append(transl.shape[:-1])
+    try:
+        batch_shape = jnp.broadcast_shapes(*shapes)
+    except ValueError as err:
+        raise ValueError(f"leading batch dimensions do not broadcast: {shapes}") from err
+    float_inputs = [betas, body, root] + ([transl] if transl is not None else [])
+    dtype = jnp.result_type(*[x.dtype for x in float_inputs], model.dtype)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = model.dtype
+    n = int(np.prod(batch_shape, dtype=np.int64))
+    betas = jnp.broadcast_to(betas.astype(dtype), batch_shape + betas.shape[-1:]).reshape(n, -1)
+    rots = jnp.concatenate(
+        [
+            jnp.broadcast_to(root.astype(dtype), batch_shape + (3, 3)).reshape(n, 1, 3, 3),
+            jnp.broadcast_to(body.astype(dtype), batch_shape + body.shape[-3:]).reshape(n, num_body, 3, 3),
+        ],
+        axis=1,
+    )
+    if transl is not None:
+        transl = jnp.broadcast_to(transl.astype(dtype), batch_shape + (3,)).reshape(n, 3)
+    return batch_shape, n, dtype, betas, rots, transl
+
+
+def _cast(x, dtype):
+    return x if x.dtype == dtype else x.astype(dtype)
+
+
+def _rest_joints_flat(model, betas, dtype):
+    num = betas.shape[-1]
+    j_dirs = _cast(model.J_shapedirs[..., :num], dtype)
+    return _cast(model.J_template, dtype) + jnp.einsum("ns,jcs->njc", betas, j_dirs)
+
+
+def _matmul3(a, b):
+    """(..., 3, 3) @ (..., 3, k) as broadcast multiply-add: faster than tiny batched dots."""
+    return a[..., :, 0:1] * b[..., 0:1, :] + a[..., :, 1:2] * b[..., 1:2, :] + a[..., :, 2:3] * b[..., 2:3, :]
+
+
+def _kinematics(parents, levels, rots, rest_joints):
+    """Forward kinematics by tree level.
+
+    Args:
+      rots: (N, J, 3, 3) local rotations; rest_joints: (N, J, 3).
+    Returns:
+      world rotations (N, J, 3, 3) and world joint positions (N, J, 3).
+    """
+    parents_np = np.asarray(parents)
+    local_t = rest_joints - rest_joints[:, np.maximum(parents_np, 0)] * (parents_np >= 0)[None, :, None]
+    level_rot = [rots[:, levels[0]]]
+    level_pos = [local_t[:, levels[0]]]
+    for depth in range(1, len(levels)):
+        joints = levels[depth]
+        prev = levels[depth - 1]
+        slot = np.asarray([prev.index(parents[j]) for j in joints])
+        parent_rot = level_rot[-1][:, slot]
+        parent_pos = level_pos[-1][:, slot]
+        level_rot.append(_matmul3(parent_rot, rots[:, joints]))
+        level_pos.append(_matmul3(parent_rot, local_t[:, joints][..., None])[..., 0] + parent_pos)
+    order = np.concatenate([np.asarray(level) for level in levels])
+    inverse = np.argsort(order)
+    world_rot = jnp.concatenate(level_rot, axis=1)[:, inverse]
+    world_pos = jnp.concatenate(level_pos, axis=1)[:, inverse]
+    return world_rot, world_pos
+
+
+def _skin(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
+    """Linear blend skinning without per-vertex 4x4 matrices.
+
+    Args:
+      world_rot (N, J, 3, 3), world_pos (N, J, 3), rest_joints (N, J, 3), v_posed (N, V, 3).
+    Returns:
+      (N, V, 3).
+    """
+    n, num_joints = world_rot.shape[0], world_rot.shape[1]
+    # A_j = [R | t - R J_rest]: maps rest-pose points to posed points for joint j.
+    offset = world_pos - _matmul3(world_rot, rest_joints[..., None])[..., 0]
+    a12 = jnp.concatenate([world_rot, offset[..., None]], axis=-1).reshape(n, num_joints, 12)
+    x, y, z = v_posed[..., 0:1], v_posed[..., 1:2], v_posed[..., 2:3]
+    if model.sparse_skinning:
+        idx = model.skin_indices
+        w = _cast(model.skin_weights, dtype)
+        blended = None
+        # A short unrolled sum of gathers fuses into one loop; no (N, V, K, 12) temporary.
+        for k in range(idx.shape[1]):
+            term = jnp.take(a12, idx[:, k], axis=1) * w[None, :, k, None]
+            blended = term if blended is None else blended + term
+        t = blended.reshape(n, -1, 3, 4)
+        return t[..., 0] * x + t[..., 1] * y + t[..., 2] * z + t[..., 3]
+    weights = _cast(model.weights, dtype)
+    t = jnp.einsum("njk,vj->nkv", a12, weights).reshape(n, 3, 4, -1)
+    xs, ys, zs = (jnp.swapaxes(c, -1, -2) for c in (x, y, z))  # (N, 1, V)
+    out = t[:, :, 0] * xs + t[:, :, 1] * ys + t[:, :, 2] * zs + t[:, :, 3]
+    return jnp.swapaxes(out, -1, -2)
+
+
+def forward(
+    model: SMPLModel,
+    betas,
+    body_pose,
+    global_orient,
+    transl=None,
+    *,
+    rotation: str = "matrix",
+) -> SMPLOutput:
+    """Pose and shape the body.
+
+    Pure; jittable, vmappable and differentiable with respect to every input.
+
+    Args:
+      model: an :class:`SMPLModel`.
+      betas: (..., S') shape coefficients, S' <= ``model.num_betas`` (missing ones are 0).
+      body_pose: (..., J-1, 3, 3) local rotations of joints 1..J-1 (23 for SMPL), or
+        (..., J-1, 3) axis-angle / (..., J-1, 6) 6D per ``rotation``.
+      global_orient: (..., 3, 3) root rotation (or (..., 3) / (..., 6)).
+      transl: optional (..., 3) translation in metres added to every output point.
+      rotation: ``"matrix"`` (default), ``"axis_angle"`` or ``"rot6d"`` ([col0 | col1]).
+    Returns:
+      :class:`SMPLOutput` with leading dims the broadcast of the inputs' leading dims.
+      Computed in the promoted dtype of the inputs and the model.
+    """
+    batch_shape, n, dtype, betas, rots, transl = _prepare(model, betas, body_pose, global_orient, transl, rotation)
+    num_vertices, num_joints = model.num_vertices, model.num_joints
+    if n > BATCH_CHUNK:
+        vertices, joints, transforms = _forward_chunked(model, dtype, betas, rots, transl)
+    else:
+        vertices, joints, transforms = _forward_flat(model, dtype, betas, rots, transl)
+    return SMPLOutput(
+        vertices=vertices.reshape(batch_shape + (num_vertices, 3)),
+        joints=joints.reshape(batch_shape + (num_joints, 3)),
+        joint_transforms=transforms.reshape(batch_shape + (num_joints, 4, 4)),
+    )
+
+
+def _forward_chunked(model, dtype, betas, rots, transl):
+    n = betas.shape[0]
+    chunks = -(-n // BATCH_CHUNK)
+    pad = chunks * BATCH_CHUNK - n
+
+    def split(x):
+        if pad:
+            # Padded rows repeat the first body and are dropped afterwards.
+            x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])], axis=0)
+        return x.reshape((chunks, BATCH_CHUNK) + x.shape[1:])
+
+    args = (split(betas), split(rots), None if transl is None else split(transl))
+    out = jax.lax.map(lambda a: _forward_flat(model, dtype, *a), args)
+    return tuple(x.reshape((chunks * BATCH_CHUNK,) + x.shape[2:])[:n] for x in out)
+
+
+def _forward_flat(model: SMPLModel, dtype, betas, rots, transl):
+    """The forward pass on a flat batch: betas (N, S'), rots (N, J, 3, 3), transl (N, 3)|None."""
+    n = betas.shape[0]
+    num_vertices = model.num_vertices
+    num = betas.shape[-1]
+
+    shapedirs = _cast(model.shapedirs[..., :num], dtype).reshape(num_vertices * 3, num)
+    v_shaped = _cast(model.v_template, dtype).reshape(1, -1) + betas @ shapedirs.T  # (N, 3V)
+    rest = _rest_joints_flat(model, betas, dtype)
+
+    feature = rot.pose_feature(rots[:, 1:])  # (N, 9 (J - 1))
+    posedirs = _cast(model.posedirs, dtype).reshape(num_vertices * 3, -1)
+    v_posed = (v_shaped + feature @ posedirs.T).reshape(n, num_vertices, 3)
+
+    world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
+    vertices = _skin(model, dtype, world_rot, world_pos, rest, v_posed)
+
+    joints = world_pos
+    if transl is not None:
+        vertices = vertices + transl[:, None, :]
+        joints = joints + transl[:, None, :]
+    return vertices, joints, _homogeneous(world_rot, joints)
+
+
+def _homogeneous(rot_part, trans_part):
+    top = jnp.concatenate([rot_part, trans_part[..., None]], axis=-1)
+    bottom = jnp.broadcast_to(jnp.asarray([0, 0, 0, 1], top.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def forward_joints(
+    model: SMPLModel,
+    betas,
+    body_pose,
+    global_orient,
+    transl=None,
+    *,
+    rotation: str = "matrix",
+    return_transforms: bool = False,
+):
+    """The posed joints only, without touching any vertex data (for losses and evaluation).
+
+    Equal to ``forward(...).joints``; same arguments as :func:`forward`.
+
+    Returns:
+      (..., J, 3) joints in metres; with ``return_transforms`` also the (..., J, 4, 4)
+      joint transforms of :class:`SMPLOutput`.
+    """
+    batch_shape, n, dtype, betas, rots, transl = _prepare(model, betas, body_pose, global_orient, transl, rotation)
+    rest = _rest_joints_flat(model, betas, dtype)
+    world_rot, joints = _kinematics(model.parents, model.levels, rots, rest)
+    if transl is not None:
+        joints = joints + transl[:, None, :]
+    out = joints.reshape(batch_shape + (model.num_joints, 3))
+    if return_transforms:
+        return out, _homogeneous(world_rot, joints).reshape(batch_shape + (model.num_joints, 4, 4))
+    return out
+
+
+def rest_joints(model: SMPLModel, betas):
+    """Rest-pose joints of a shape.
+
+    Args:
+      betas: (..., S'), S' <= ``model.num_betas``.
+    Returns:
+      (..., J, 3) metres.
+    """
+    betas = jnp.asarray(betas)
+    dtype = jnp.result_type(betas.dtype, model.dtype)
+    num = betas.shape[-1]
+    return _cast(model.J_template, dtype) + jnp.einsum("...s,jcs->...jc", betas.astype(dtype), _cast(model.J_shapedirs[..., :num], dtype))
+
+
+def shaped_vertices(model: SMPLModel, betas):
+    """Rest-pose vertices of a shape, ``v_template + shapedirs . betas``.
+
+    Args:
+      betas: (..., S'), S' <= ``model.num_betas``.
+    Returns:
+      (..., V, 3) metres.
+    """
+    betas = jnp.asarray(betas)
+    dtype = jnp.result_type(betas.dtype, model.dtype)
+    num = betas.shape[-1]
+    return _cast(model.v_template, dtype) + jnp.einsum("...s,vcs->...vc", betas.astype(dtype), _cast(model.shapedirs[..., :num], dtype))

@@ -1,0 +1,93 @@
+"""Tests of egohmr_jax/data/transforms.py: the paper's crop/resize/zoom/normalise and jitter."""
+
+import cv2
+import numpy as np
+import pytest
+
+from egohmr_jax.data import transforms as T
+
+
+def _frame(height=1024, width=1280, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+
+
+def test_center_square_crop_is_columns_128_to_minus_128_for_egopw_frames():
+    frame = _frame()
+    crop = T.center_square_crop(frame)
+    assert crop.shape == (1024, 1024, 3)
+    np.testing.assert_array_equal(crop, frame[:, 128:-128])
+    tall = _frame(300, 200)
+    np.testing.assert_array_equal(T.center_square_crop(tall), tall[50:250])
+
+
+def test_preprocess_frame_shapes_range_and_zoom_is_centre_of_resized_image():
+    frame = _frame(256, 320)  # same 5:4 aspect as 1280 x 1024, smaller for speed
+    image, zoom = T.preprocess_frame(frame, image_size=96, zoom_size=14, zoom_fraction=0.5)
+    assert image.shape == (96, 96, 3) and image.dtype == np.float32
+    assert zoom.shape == (14, 14, 3) and zoom.dtype == np.float32
+    for x in (image, zoom):
+        assert x.min() == pytest.approx(0.0) and x.max() == pytest.approx(1.0)
+    resized = cv2.resize(frame[:, 32:-32], (96, 96), interpolation=cv2.INTER_AREA)
+    expected_zoom = cv2.resize(resized[24:-24, 24:-24], (14, 14), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(zoom, T.normalize_image(expected_zoom), atol=1e-6)
+    np.testing.assert_allclose(image, T.normalize_image(resized), atol=1e-6)
+
+
+def test_paper_sizes_384_and_56():
+    image, zoom = T.preprocess_frame(_frame())
+    assert image.shape == (384, 384, 3) and zoom.shape == (56, 56, 3)
+
+
+def test_normalizations():
+    x = np.array([[[10, 20, 30], [110, 120, 130]]], np.uint8)
+    mm = T.normalize_image(x, "minmax")
+    np.testing.assert_allclose(mm, (x.astype(np.float32) - 10) / 120, rtol=1e-6)
+    np.testing.assert_array_equal(T.normalize_image(np.full((2, 2, 3), 7, np.uint8)), 0.0)
+    inet = T.normalize_image(x, "imagenet")
+    np.testing.assert_allclose(inet, (x / 255.0 - T.IMAGENET_MEAN) / T.IMAGENET_STD, rtol=1e-5)
+    with pytest.raises(ValueError, match="unknown normalization"):
+        T.normalize_image(x, "zscore")
+
+
+def test_color_jitter_is_seeded_and_bounded():
+    image = _frame(32, 32).astype(np.float32)
+    kw = dict(brightness=0.4, contrast=0.4, saturation=0.4, hue=0.1)
+    a = T.color_jitter(image, np.random.default_rng(1), **kw)
+    b = T.color_jitter(image, np.random.default_rng(1), **kw)
+    c = T.color_jitter(image, np.random.default_rng(2), **kw)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    assert a.min() >= 0.0 and a.max() <= 255.0 and a.dtype == np.float32
+    np.testing.assert_array_equal(T.color_jitter(image, np.random.default_rng(1)), image)
+
+
+def test_saturation_and_hue_leave_grey_images_grey():
+    grey = np.repeat(np.linspace(0, 255, 64, dtype=np.float32).reshape(8, 8, 1), 3, axis=2)
+    out = T.color_jitter(grey, np.random.default_rng(0), saturation=0.5, hue=0.3)
+    np.testing.assert_allclose(out[..., 0], out[..., 1], atol=1e-3)
+    np.testing.assert_allclose(out[..., 1], out[..., 2], atol=1e-3)
+
+
+def test_jitter_rejects_bad_strengths():
+    with pytest.raises(ValueError, match="brightness"):
+        T.color_jitter(np.zeros((2, 2, 3), np.float32), np.random.default_rng(0), brightness=-1)
+    with pytest.raises(ValueError, match="hue"):
+        T.color_jitter(np.zeros((2, 2, 3), np.float32), np.random.default_rng(0), hue=0.7)
+
+
+def test_read_image_rgb_order_grey_and_errors(tmp_path):
+    rgb = np.zeros((4, 5, 3), np.uint8)
+    rgb[..., 0] = 200  # red
+    cv2.imwrite(str(tmp_path / "red.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    np.testing.assert_array_equal(T.read_image(tmp_path / "red.png"), rgb)
+    cv2.imwrite(str(tmp_path / "grey.png"), np.full((3, 3), 9, np.uint8))
+    assert T.read_image(tmp_path / "grey.png").shape == (3, 3, 3)
+    with pytest.raises(T.BadImageError, match="not found"):
+        T.read_image(tmp_path / "nope.jpg")
+    (tmp_path / "empty.jpg").write_bytes(b"")
+    with pytest.raises(T.BadImageError, match="empty"):
+        T.read_image(tmp_path / "empty.jpg")
+    (tmp_path / "junk.jpg").write_bytes(b"not a jpeg at all")
+    with pytest.raises(T.BadImageError, match="junk.jpg.*cannot be decoded"):
+        T.read_image(tmp_path / "junk.jpg")

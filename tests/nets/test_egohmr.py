@@ -1,0 +1,262 @@
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from egohmr_jax import losses
+from egohmr_jax.nets.discriminator import Discriminator
+from egohmr_jax.nets.egohmr import (
+    LOWER_BODY_JOINTS,
+    EgoHMR,
+    Features,
+    ModelConfig,
+    blend_lower_body,
+    init_variables,
+    sample_poses,
+)
+from egohmr_jax.smpl.rotations import axis_angle_to_matrix, matrix_to_rot6d
+
+B, S, Z = 2, 32, 16
+
+
+class StandInEncoder(nn.Module):
+    """One strided conv + BatchNorm + mean pool with the ResNet interface and feature width.
+
+    Most tests use it because compiling the real ResNet forward/backward dominates their run
+    time; test_jitted_loss_and_grad_decrease_on_a_fixed_batch uses the real ResNet.
+    """
+
+    stage_sizes: tuple = (1, 1, 1, 1)
+    width: int = 8
+    dtype: object = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, train):
+        features = 4 * self.width * 2 ** (len(self.stage_sizes) - 1)
+        y = nn.Conv(features, (3, 3), strides=(4, 4))(x)
+        y = nn.relu(nn.BatchNorm(use_running_average=not train)(y))
+        return jnp.mean(y, axis=(1, 2))
+
+
+def _rngs(seed):
+    k = jax.random.split(jax.random.key(seed), 3)
+    return {"dropout": k[0], "noise": k[1], "sample": k[2]}
+
+
+def _batch():
+    image = jax.random.uniform(jax.random.key(1), (B, S, S, 3))
+    zoom = jax.random.uniform(jax.random.key(2), (B, Z, Z, 3))
+    aa = 0.3 * jax.random.normal(jax.random.key(3), (B, 24, 3))
+    weak_pose = axis_angle_to_matrix(aa)
+    weak_betas = 0.5 * jax.random.normal(jax.random.key(4), (B, 10))
+    return image, zoom, weak_pose, weak_betas
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    model = EgoHMR(ModelConfig.tiny(), encoder_cls=StandInEncoder)
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(jax.random.key(0))
+    return (model, variables) + _batch()
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="denoiser_width"):
+        ModelConfig(denoiser_width=1000)
+    with pytest.raises(ValueError, match="reweight"):
+        ModelConfig(reweight="none")
+    assert ModelConfig().feature_dim == 2048 and ModelConfig.tiny().feature_dim == 256
+
+
+def test_paper_size_shapes_with_eval_shape():
+    model = EgoHMR(ModelConfig())
+    variables = jax.eval_shape(lambda k: init_variables(model, k, 384, 56, 1), jax.random.key(0))
+    assert variables["constants"]["mean_betas"].shape == (10,)
+    n_params = sum(math.prod(x.shape) for x in jax.tree.leaves(variables["params"]))
+    assert 100e6 < n_params < 115e6  # two ResNet-50s (23.5M each) + two 2048-wide denoisers
+    image = jax.ShapeDtypeStruct((4, 384, 384, 3), jnp.float32)
+    zoom = jax.ShapeDtypeStruct((4, 56, 56, 3), jnp.float32)
+    target = jax.ShapeDtypeStruct((4, 24, 6), jnp.float32)
+
+    def train_forward(v, image, zoom, target):
+        return model.apply(
+            v, image, zoom, train=True, target_pose6d=target, rngs=_rngs(0), mutable=["batch_stats"]
+        )
+
+    out, updates = jax.eval_shape(train_forward, variables, image, zoom, target)
+    expected = {
+        "pose6d_full": (4, 24, 6),
+        "pose6d_local": (4, 9, 6),
+        "blend_weights": (4, 9),
+        "pose6d": (4, 24, 6),
+        "rotmat": (4, 24, 3, 3),
+        "betas": (4, 10),
+        "eps_pred_full": (4, 144),
+        "eps_full": (4, 144),
+        "eps_pred_local": (4, 54),
+        "eps_local": (4, 54),
+    }
+    for name, shape in expected.items():
+        assert getattr(out, name).shape == shape, name
+    assert jax.tree.structure(updates["batch_stats"]) == jax.tree.structure(variables["batch_stats"])
+    feats = jax.eval_shape(lambda v, i, z: model.apply(v, i, z, method=EgoHMR.encode), variables, image, zoom)
+    assert feats.full.shape == (4, 2048) and feats.local.shape == (4, 2048)
+    samples = jax.eval_shape(lambda v, i, z: sample_poses(model, v, i, z, jax.random.key(0), 10), variables, image, zoom)
+    assert samples.rotmat.shape == (10, 4, 24, 3, 3) and samples.betas.shape == (10, 4, 10)
+
+
+def test_training_forward_outputs(tiny):
+    model, variables, image, zoom, weak_pose, _ = tiny
+    target = matrix_to_rot6d(weak_pose)
+    fwd = jax.jit(
+        lambda v, r: model.apply(v, image, zoom, train=True, target_pose6d=target, rngs=r, mutable=["batch_stats"])
+    )
+    out, updates = fwd(variables, _rngs(5))
+    assert out.eps_pred_full.shape == (B, 144) and out.eps_local.shape == (B, 54)
+    np.testing.assert_allclose(np.linalg.det(np.asarray(out.rotmat)), 1.0, atol=1e-4)
+    # Eq. 8 on the lower body, the full branch elsewhere.
+    idx = np.asarray(LOWER_BODY_JOINTS)
+    w = np.asarray(out.blend_weights)[..., None]
+    np.testing.assert_allclose(
+        out.pose6d[:, idx], (1 - w) * out.pose6d_full[:, idx] + w * out.pose6d_local, rtol=1e-5, atol=1e-6
+    )
+    others = np.setdiff1d(np.arange(24), idx)
+    np.testing.assert_array_equal(out.pose6d[:, others], out.pose6d_full[:, others])
+    # BatchNorm statistics moved in training mode.
+    before = jax.tree.leaves(variables["batch_stats"])
+    after = jax.tree.leaves(updates["batch_stats"])
+    assert any(float(jnp.abs(a - b).max()) > 0 for a, b in zip(after, before))
+    # Different 'sample' keys give different chains; the same keys the same output.
+    out2, _ = fwd(variables, {**_rngs(5), "sample": jax.random.key(77)})
+    out3, _ = fwd(variables, _rngs(5))
+    assert float(jnp.abs(out2.pose6d_full - out.pose6d_full).max()) > 1e-4
+    np.testing.assert_array_equal(out3.pose6d, out.pose6d)
+
+
+def test_without_zoom_the_weight_is_zero(tiny):
+    model, variables, image, _, _, _ = tiny
+    out = jax.jit(lambda v: model.apply(v, image, None, train=False, rngs=_rngs(1)))(variables)
+    assert out.pose6d_local is None and out.eps_pred_full is None
+    np.testing.assert_array_equal(out.blend_weights, 0.0)
+    np.testing.assert_array_equal(out.pose6d, out.pose6d_full)
+
+
+def test_mean_betas_constant_is_added(tiny):
+    model, variables, image, zoom, _, _ = tiny
+    f = jax.jit(lambda v: model.apply(v, image, zoom, train=False, rngs=_rngs(1)).betas)
+    moved = {**variables, "constants": {"mean_betas": jnp.arange(10.0)}}
+    np.testing.assert_allclose(f(moved) - f(variables), jnp.broadcast_to(jnp.arange(10.0), (B, 10)), rtol=1e-5)
+
+
+def test_ablation_switches():
+    image = jnp.ones((1, S, S, 3))
+    zoom = jnp.ones((1, Z, Z, 3))
+    target = jnp.zeros((1, 24, 6))
+
+    def build(cfg, compute):
+        model = EgoHMR(cfg, encoder_cls=StandInEncoder)
+
+        def run(k):
+            v = init_variables(model, k, S, Z, 1)
+            return v, model.apply(v, image, zoom, train=False, target_pose6d=target, rngs=_rngs(2))
+
+        return (jax.jit(run) if compute else lambda k: jax.eval_shape(run, k))(jax.random.key(0))
+
+    # Structure from tracing alone (cheap), values from one compiled run.
+    v, o = build(ModelConfig.tiny(use_local_branch=False), compute=False)
+    assert "encoder_local" not in v["params"] and "denoiser_local" not in v["params"]
+    assert o.pose6d_local is None and o.eps_pred_local is None and o.eps_pred_full.shape == (1, 144)
+    v, o = build(ModelConfig.tiny(reweight="fixed"), compute=False)
+    assert "reweight_head" not in v["params"] and o.blend_weights.shape == (1, 9)
+    v, o = build(ModelConfig.tiny(head="regression", reweight="fixed", fixed_weight=0.25), compute=True)
+    assert "denoiser_full" not in v["params"] and "regressor_local" in v["params"]
+    assert o.eps_pred_full is None and o.pose6d_local.shape == (1, 9, 6)
+    np.testing.assert_allclose(o.blend_weights, 0.25)
+    idx = np.asarray(LOWER_BODY_JOINTS)
+    np.testing.assert_allclose(o.pose6d[:, idx], 0.75 * o.pose6d_full[:, idx] + 0.25 * o.pose6d_local, rtol=1e-5)
+
+
+def test_sample_poses_runs_the_encoders_once(tiny):
+    model, variables, image, zoom, _, _ = tiny
+
+    def n_convs(fn):
+        return str(jax.make_jaxpr(fn)(variables)).count("conv_general_dilated")
+
+    encode_only = n_convs(lambda v: model.apply(v, image, zoom, method=EgoHMR.encode))
+    ten = n_convs(lambda v: sample_poses(model, v, image, zoom, jax.random.key(0), 10))
+    assert encode_only > 0 and ten == encode_only
+    samples = jax.jit(lambda v: sample_poses(model, v, image, zoom, jax.random.key(0), 10))(variables)
+    assert samples.pose6d.shape == (10, B, 24, 6) and samples.rotmat.shape == (10, B, 24, 3, 3)
+    spread = np.asarray(samples.pose6d_full).std(axis=0)
+    assert spread.min() > 0  # the K samples differ
+    # The deterministic heads agree across samples.
+    np.testing.assert_allclose(samples.betas, jnp.broadcast_to(samples.betas[0], samples.betas.shape), rtol=1e-6)
+    # The k-th sample equals decode with the k-th split key.
+    feats = jax.jit(lambda v: model.apply(v, image, zoom, method=EgoHMR.encode))(variables)
+    key3 = jax.random.split(jax.random.key(0), 10)[3]
+    one = jax.jit(lambda v, f: model.apply(v, f, method=EgoHMR.decode, rngs={"sample": key3}))(variables, feats)
+    np.testing.assert_allclose(samples.pose6d[3], one.pose6d, rtol=1e-4, atol=1e-5)
+
+
+def test_blend_lower_body_helper():
+    full = jnp.zeros((2, 24, 6))
+    local = jnp.ones((2, 9, 6))
+    out = blend_lower_body(full, local, jnp.full((2, 9), 0.25))
+    np.testing.assert_allclose(out[:, jnp.asarray(LOWER_BODY_JOINTS)], 0.25)
+    assert float(out[:, 3].max()) == 0.0 and float(out[:, 12:].max()) == 0.0
+
+
+@pytest.mark.slow
+def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
+    # The real tiny ResNet (1, 1, 1, 1) x width 8 on 32 px images.
+    model = EgoHMR(ModelConfig.tiny())
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(jax.random.key(0))
+    image, zoom, weak_pose, weak_betas = _batch()
+    disc = Discriminator()
+    disc_vars = disc.init(jax.random.key(9), weak_pose[:, 1:], weak_betas)
+    cfg = losses.LossConfig()
+    params = variables["params"]
+    rest = {k: v for k, v in variables.items() if k != "params"}
+    target = losses.diffusion_target(weak_pose, jax.random.key(8), cfg.target_noise_std)
+    rngs = _rngs(3)
+
+    def loss_fn(params, batch_stats):
+        out, updates = model.apply(
+            {**rest, "params": params, "batch_stats": batch_stats},
+            image,
+            zoom,
+            train=True,
+            target_pose6d=target,
+            rngs=rngs,
+            mutable=["batch_stats"],
+        )
+        fake = disc.apply(disc_vars, out.rotmat[:, 1:], out.betas)
+        total, terms = losses.generator_loss(out, weak_pose, weak_betas, fake, cfg)
+        return total, (terms, updates["batch_stats"])
+
+    opt = optax.adam(3e-3)
+    opt_state = opt.init(params)
+
+    @jax.jit
+    def step(params, opt_state, batch_stats):
+        (loss, (terms, new_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch_stats)
+        upd, opt_state = opt.update(grads, opt_state, params)
+        return optax.apply_updates(params, upd), opt_state, new_stats, loss, terms, grads
+
+    batch_stats = rest["batch_stats"]
+    first_grads = None
+    history = []
+    for _ in range(30):
+        params, opt_state, batch_stats, loss, terms, grads = step(params, opt_state, batch_stats)
+        first_grads = grads if first_grads is None else first_grads
+        history.append(float(loss))
+    assert set(terms) >= {"noise_full", "noise_local", "orthonormal_full", "orthonormal_local", "global_orient", "body_pose", "betas", "adversarial", "total"}
+    assert np.all(np.isfinite(history))
+    assert history[-1] < 0.5 * history[0], history
+    # The parameter loss reaches the denoisers through the reverse chain, and R gets gradients.
+    g = first_grads
+    for name in ("denoiser_full", "denoiser_local", "reweight_head", "shape_head", "encoder_full", "encoder_local"):
+        assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g[name]))) > 0, name

@@ -1,0 +1,230 @@
+"""Tests for egohmr_jax/nets/resnet.py: shapes, BatchNorm state, torch-style padding, dtypes.
+
+Numerical parity with a torch ResNet lives in tests/test_weights.py.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from egohmr_jax.nets.resnet import ResNet, ResNet50, ResNetTiny
+
+# torchvision's resnet50 has 25,557,032 parameters; its fc layer holds 2048 * 1000 + 1000.
+TORCHVISION_RESNET50_PARAMS_WITHOUT_FC = 25_557_032 - (2048 * 1000 + 1000)
+
+
+def _images(seed, shape=(2, 32, 32, 3)):
+    return jnp.asarray(np.random.default_rng(seed).normal(size=shape), jnp.float32)
+
+
+def _init(model, x):
+    # The 'rbg' PRNG compiles several times faster than threefry on CPU; the values do not matter.
+    return jax.jit(lambda x: model.init(jax.random.key(0, impl="rbg"), x, train=False))(x)
+
+
+def _randomise(variables, seed):
+    """Random BatchNorm params and running stats (near 1 / 0, so activations stay O(1)), so that
+    zero-initialised scales and unit variances cannot hide errors. Kernels keep their init."""
+    rng = np.random.default_rng(seed)
+
+    def fill(path, leaf):
+        name = jax.tree_util.keystr(path)
+        if name.endswith("['kernel']"):
+            return leaf
+        if name.endswith("['var']") or name.endswith("['scale']"):
+            return jnp.asarray(rng.uniform(0.5, 1.5, leaf.shape), leaf.dtype)
+        return jnp.asarray(rng.normal(0.0, 0.1, leaf.shape), leaf.dtype)
+
+    return jax.tree_util.tree_map_with_path(fill, variables)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    model = ResNetTiny()
+    x = _images(1)
+    initial = _init(model, x)
+    apply_eval = jax.jit(lambda v, x: model.apply(v, x, train=False))
+    return model, initial, _randomise(initial, 2), x, apply_eval
+
+
+def test_tiny_features_shape_and_variables(tiny):
+    model, initial, variables, x, apply_eval = tiny
+    assert set(initial) == {"params", "batch_stats"}
+    features = apply_eval(variables, x)
+    assert features.shape == (2, 32 * 8) == (2, model.num_features)
+    assert features.dtype == jnp.float32
+    assert bool(jnp.all(jnp.isfinite(features))) and float(jnp.std(features)) > 0
+    # Every block in torchvision order, with a projection shortcut where channels change.
+    params = initial["params"]
+    assert set(params) == {"conv1", "bn1", "layer1_0", "layer2_0", "layer3_0", "layer4_0"}
+    assert params["layer1_0"]["downsample_conv"]["kernel"].shape == (1, 1, 8, 32)
+    assert params["layer2_0"]["conv2"]["kernel"].shape == (3, 3, 16, 16)
+
+
+def test_leading_batch_dims_are_kept(tiny):
+    model, _, variables, _, _ = tiny
+    x = jax.ShapeDtypeStruct((4, 3, 32, 32, 3), jnp.float32)
+    out = jax.eval_shape(lambda v, x: model.apply(v, x, train=False), variables, x)
+    assert out.shape == (4, 3, 256)
+
+
+def test_last_batchnorm_of_every_block_starts_at_zero_scale(tiny):
+    _, initial, _, _, _ = tiny
+    params = initial["params"]
+    for name in ("layer1_0", "layer2_0", "layer3_0", "layer4_0"):
+        assert not np.any(params[name]["bn3"]["scale"]), name
+        assert np.all(params[name]["bn1"]["scale"] == 1.0), name
+        assert np.all(params[name]["downsample_bn"]["scale"] == 1.0), name
+
+
+def test_train_mode_uses_batch_stats_and_updates_them_with_momentum_0_9(tiny):
+    model, _, variables, x, apply_eval = tiny
+    x = 3.0 + 2.0 * x  # far from any running mean, so batch and running stats differ
+    train = jax.jit(lambda v, x: model.apply(v, x, train=True, mutable=["batch_stats"]))
+    features_train, updated = train(variables, x)
+    old = variables["batch_stats"]["bn1"]
+    new = updated["batch_stats"]["bn1"]
+    # The stem convolution recomputed independently (torch's symmetric padding 3): new running
+    # mean = 0.9 old + 0.1 batch mean; the running var uses the biased batch variance (Flax).
+    stem = jax.lax.conv_general_dilated(
+        x,
+        variables["params"]["conv1"]["kernel"],
+        (2, 2),
+        ((3, 3), (3, 3)),
+        dimension_numbers=("NHWC", "HWIO", "NHWC"),
+    )
+    batch_mean = stem.mean(axis=(0, 1, 2))
+    batch_var = stem.var(axis=(0, 1, 2))
+    np.testing.assert_allclose(
+        new["mean"], 0.9 * old["mean"] + 0.1 * batch_mean, rtol=1e-4, atol=1e-4
+    )
+    np.testing.assert_allclose(new["var"], 0.9 * old["var"] + 0.1 * batch_var, rtol=1e-4, atol=1e-4)
+
+    assert not np.allclose(features_train, apply_eval(variables, x), rtol=1e-3)
+    assert not np.allclose(
+        apply_eval(variables, x), apply_eval({"params": variables["params"], **updated}, x)
+    )
+
+
+@pytest.mark.slow
+def test_gradients_reach_the_stem_shortcuts_and_closed_residual_branches(tiny):
+    model, initial, _, x, _ = tiny
+
+    @jax.jit
+    def grad(params):
+        def loss(params):
+            features, _ = model.apply(
+                {"params": params, "batch_stats": initial["batch_stats"]},
+                x,
+                train=True,
+                mutable=["batch_stats"],
+            )
+            return jnp.sum(features**2)
+
+        return jax.grad(loss)(params)
+
+    # At init (bn3 scales zero) the residual branches are closed: conv1..conv3 of each block get
+    # no gradient on this step, but the stem, every shortcut and every bn3 itself must.
+    grads = grad(initial["params"])
+    assert float(jnp.abs(grads["conv1"]["kernel"]).sum()) > 0
+    for name in ("layer1_0", "layer2_0", "layer3_0", "layer4_0"):
+        assert float(jnp.abs(grads[name]["bn3"]["scale"]).sum()) > 0, name
+        assert float(jnp.abs(grads[name]["downsample_conv"]["kernel"]).sum()) > 0, name
+        assert not np.any(grads[name]["conv1"]["kernel"]), name
+
+
+def test_strided_layers_pad_like_torch_on_even_sizes(tiny):
+    """The stride-2 3x3 conv and the stem max-pool pad one pixel on BOTH sides.
+
+    Flax 'SAME' pads (0, 1) there on even sizes; that shifts the maps by a pixel and breaks
+    torchvision weights. Each layer is recomputed from its captured input with explicit padding.
+    """
+    model, _, variables, x, _ = tiny
+    _, state = jax.jit(
+        lambda v, x: model.apply(v, x, train=False, capture_intermediates=True)
+    )(variables, x)
+    inter = state["intermediates"]
+    dims = ("NHWC", "HWIO", "NHWC")
+
+    block = variables["params"]["layer2_0"]
+    conv2_in = jax.nn.relu(inter["layer2_0"]["bn1"]["__call__"][0])
+    assert conv2_in.shape[1] % 2 == 0
+    conv2_ref = jax.lax.conv_general_dilated(
+        conv2_in, block["conv2"]["kernel"], (2, 2), ((1, 1), (1, 1)), dimension_numbers=dims
+    )
+    np.testing.assert_allclose(
+        inter["layer2_0"]["conv2"]["__call__"][0], conv2_ref, rtol=1e-4, atol=1e-5
+    )
+
+    stem = jax.nn.relu(inter["bn1"]["__call__"][0])
+    assert stem.shape[1] % 2 == 0
+    pooled = jax.lax.reduce_window(
+        stem, -jnp.inf, jax.lax.max, (1, 3, 3, 1), (1, 2, 2, 1), ((0, 0), (1, 1), (1, 1), (0, 0))
+    )
+    shortcut_ref = jnp.einsum(
+        "bhwc,cd->bhwd", pooled, variables["params"]["layer1_0"]["downsample_conv"]["kernel"][0, 0]
+    )
+    np.testing.assert_allclose(
+        inter["layer1_0"]["downsample_conv"]["__call__"][0], shortcut_ref, rtol=1e-4, atol=1e-5
+    )
+
+
+def test_bfloat16_compute_keeps_float32_params_and_tracks_float32(tiny):
+    _, _, variables, x, apply_eval = tiny
+    model16 = ResNetTiny(dtype=jnp.bfloat16)
+    shapes16 = jax.eval_shape(lambda x: model16.init(jax.random.key(0), x, train=False), x)
+    assert all(leaf.dtype == jnp.float32 for leaf in jax.tree_util.tree_leaves(shapes16))
+    f32 = apply_eval(variables, x)
+    f16 = jax.jit(lambda v, x: model16.apply(v, x, train=False))(variables, x)
+    assert f16.dtype == jnp.float32
+    rel = jnp.linalg.norm(f16 - f32) / jnp.linalg.norm(f32)
+    assert 0 < float(rel) < 0.05
+
+
+@pytest.mark.slow
+def test_float64_works_in_x64_mode(tiny):
+    _, _, variables, x, apply_eval = tiny
+    out32 = apply_eval(variables, x)
+    with jax.enable_x64(True):
+        model = ResNetTiny(dtype=jnp.float64, param_dtype=jnp.float64)
+        v64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), variables)
+        out = jax.jit(lambda v, x: model.apply(v, x, train=False))(v64, jnp.asarray(x, jnp.float64))
+        assert out.dtype == jnp.float64
+        np.testing.assert_allclose(out, out32, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("shape", [(2, 32, 32), (2, 32, 32, 1)])
+def test_bad_input_shape_is_rejected(tiny, shape):
+    model, initial, _, _, _ = tiny
+    with pytest.raises(ValueError, match=r"\(\.\.\., H, W, 3\)"):
+        model.apply(initial, jnp.zeros(shape), train=False)
+
+
+def test_integer_images_are_rejected(tiny):
+    model, initial, _, _, _ = tiny
+    with pytest.raises(ValueError, match="normalised float"):
+        model.apply(initial, jnp.zeros((1, 32, 32, 3), jnp.uint8), train=False)
+
+
+def test_resnet50_paper_size_shapes_and_parameter_count():
+    model = ResNet50()
+    x = jax.ShapeDtypeStruct((2, 384, 384, 3), jnp.float32)
+    variables = jax.eval_shape(lambda x: model.init(jax.random.key(0), x, train=False), x)
+    count = sum(int(np.prod(leaf.shape)) for leaf in jax.tree_util.tree_leaves(variables["params"]))
+    assert count == TORCHVISION_RESNET50_PARAMS_WITHOUT_FC
+    out = jax.eval_shape(lambda v, x: model.apply(v, x, train=False), variables, x)
+    assert out.shape == (2, 2048) and out.dtype == jnp.float32
+    assert [k for k in variables["params"] if k.startswith("layer")] == [
+        f"layer{s}_{b}" for s, n in zip(range(1, 5), (3, 4, 6, 3)) for b in range(n)
+    ]
+
+
+def test_width_and_depth_knobs_set_the_feature_size():
+    model = ResNet(stage_sizes=(1, 2), width=4)
+    out, variables = jax.eval_shape(
+        lambda: model.init_with_output(jax.random.key(0), jnp.zeros((1, 16, 16, 3)), train=False)
+    )
+    assert out.shape == (1, 4 * 4 * 2) == (1, model.num_features)
+    assert {"layer2_0", "layer2_1"} <= set(variables["params"])
+    assert "downsample_conv" not in variables["params"]["layer2_1"]

@@ -1,0 +1,162 @@
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from egohmr_jax import diffusion
+
+
+def test_paper_schedule_values():
+    s = diffusion.make_schedule("paper", 10)
+    betas = np.linspace(1e-4, 0.02, 10)
+    np.testing.assert_allclose(s.betas, betas, rtol=1e-6)
+    np.testing.assert_allclose(s.alphas, 1 - betas, rtol=1e-6)
+    np.testing.assert_allclose(s.alpha_bars, np.cumprod(1 - betas), rtol=1e-6)
+    np.testing.assert_allclose(s.sigmas, np.sqrt(betas), rtol=1e-6)
+    # The flaw FACTS.md describes: most of the signal survives step T.
+    assert 0.89 < float(s.alpha_bars[-1]) < 0.92
+
+
+def test_cosine_schedule_reaches_noise():
+    s = diffusion.make_schedule("cosine", 10)
+    assert float(s.alpha_bars[-1]) < 1e-3
+    assert np.all(np.diff(np.asarray(s.alpha_bars)) < 0)
+    assert np.all((np.asarray(s.betas) > 0) & (np.asarray(s.betas) < 1))
+
+
+def test_variance_options():
+    betas = np.linspace(1e-4, 0.02, 10)
+    ab = np.cumprod(1 - betas)
+    ab_prev = np.concatenate([[1.0], ab[:-1]])
+    post = betas * (1 - ab_prev) / (1 - ab)
+    s_post = diffusion.make_schedule("paper", 10, variance="posterior")
+    np.testing.assert_allclose(s_post.sigmas, np.sqrt(post), rtol=1e-5, atol=1e-7)
+    assert float(s_post.sigmas[0]) == 0.0
+    s_auth = diffusion.make_schedule("paper", 10, variance="authors")
+    np.testing.assert_allclose(s_auth.sigmas[0], np.sqrt(post[1]), rtol=1e-5)
+    np.testing.assert_allclose(s_auth.sigmas[1:], np.sqrt(betas[1:]), rtol=1e-6)
+    s_nofinal = diffusion.make_schedule("paper", 10, final_noise=False)
+    assert float(s_nofinal.sigmas[0]) == 0.0 and float(s_nofinal.sigmas[1]) > 0
+
+
+def test_bad_schedule_arguments():
+    with pytest.raises(ValueError, match="schedule kind"):
+        diffusion.make_schedule("quadratic")
+    with pytest.raises(ValueError, match="variance"):
+        diffusion.make_schedule("paper", variance="large")
+    with pytest.raises(ValueError, match="positive int"):
+        diffusion.make_schedule("paper", T=0)
+
+
+def test_reverse_step_matches_hand_computation_of_eq7():
+    s = diffusion.make_schedule("paper", 10)
+    rng = np.random.default_rng(0)
+    z_t, eps, noise = (rng.standard_normal((3, 5)).astype(np.float32) for _ in range(3))
+    t = 7
+    beta = 1e-4 + (0.02 - 1e-4) * (t - 1) / 9
+    prod = math.prod(1 - (1e-4 + (0.02 - 1e-4) * (s_ - 1) / 9) for s_ in range(1, t + 1))
+    expected = (z_t - beta / math.sqrt(1 - prod) * eps) / math.sqrt(1 - beta) + math.sqrt(beta) * noise
+    got = diffusion.reverse_step(s, jnp.asarray(z_t), t, jnp.asarray(eps), jnp.asarray(noise))
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    # Per-example steps broadcast like a scalar step.
+    got_vec = diffusion.reverse_step(s, jnp.asarray(z_t), jnp.full((3,), t), jnp.asarray(eps), jnp.asarray(noise))
+    np.testing.assert_allclose(got_vec, got, rtol=1e-6)
+
+
+def test_q_sample_moments():
+    s = diffusion.make_schedule("cosine", 10)
+    n, d = 20000, 4
+    z0 = jnp.full((n, d), 2.0)
+    t = jnp.full((n,), 6)
+    noise = jax.random.normal(jax.random.key(0), (n, d))
+    zt = np.asarray(diffusion.q_sample(s, z0, t, noise))
+    ab = float(s.alpha_bars[5])
+    # 5-sigma bounds on the sample mean and variance.
+    assert abs(zt.mean() - 2.0 * math.sqrt(ab)) < 5 * math.sqrt((1 - ab) / (n * d))
+    assert abs(zt.var() - (1 - ab)) < 5 * (1 - ab) * math.sqrt(2 / (n * d))
+
+
+def _linear_eps_fn(w):
+    def eps_fn(z_t, cond, t):
+        return z_t @ w + cond * t.astype(z_t.dtype) / 10.0
+
+    return eps_fn
+
+
+def test_sample_determinism_vmap_and_loop():
+    s = diffusion.make_schedule("paper", 10)
+    w = 0.1 * jax.random.normal(jax.random.key(1), (6, 6))
+    cond = jax.random.normal(jax.random.key(2), (2, 6))
+    fn = jax.jit(lambda k: diffusion.sample(s, _linear_eps_fn(w), cond, k, (2, 6)))
+    a = fn(jax.random.key(3))
+    b = fn(jax.random.key(3))
+    c = fn(jax.random.key(4))
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-3
+    keys = jax.random.split(jax.random.key(5), 10)
+    batched = jax.jit(jax.vmap(fn))(keys)
+    looped = jnp.stack([fn(k) for k in keys])
+    assert batched.shape == (10, 2, 6)
+    np.testing.assert_allclose(batched, looped, rtol=1e-5, atol=1e-6)
+
+
+def test_sample_chain_reproduces_reverse_steps():
+    s = diffusion.make_schedule("paper", 4)
+    w = 0.1 * jnp.eye(3)
+    cond = jnp.ones((1, 3))
+    key = jax.random.key(9)
+    z0, chain = diffusion.sample(s, _linear_eps_fn(w), cond, key, (1, 3), return_chain=True)
+    assert chain.shape == (5, 1, 3)
+    np.testing.assert_array_equal(chain[-1], z0)
+    # Re-run the chain by hand with the documented key split.
+    k_start, k_steps = jax.random.split(key)
+    z = jax.random.normal(k_start, (1, 3))
+    noises = jax.random.normal(k_steps, (4, 1, 3))
+    np.testing.assert_allclose(chain[0], z)
+    for i, t in enumerate(range(4, 0, -1)):
+        z = diffusion.reverse_step(s, z, t, _linear_eps_fn(w)(z, cond, jnp.int32(t)), noises[i])
+    np.testing.assert_allclose(z, z0, rtol=1e-5, atol=1e-6)
+
+
+def test_gradients_flow_through_the_chain():
+    s = diffusion.make_schedule("paper", 10)
+    cond = jax.random.normal(jax.random.key(2), (2, 6))
+
+    def loss(w, cond):
+        z0 = diffusion.sample(s, _linear_eps_fn(w), cond, jax.random.key(0), (2, 6))
+        return jnp.sum(z0**2)
+
+    gw, gc = jax.jit(jax.grad(loss, argnums=(0, 1)))(0.1 * jnp.eye(6), cond)
+    assert np.all(np.isfinite(gw)) and float(jnp.abs(gw).sum()) > 0
+    assert float(jnp.abs(gc).sum()) > 0
+    # Finite-difference check on one entry.
+    e = jnp.zeros((6, 6)).at[1, 2].set(1e-3)
+    w0 = 0.1 * jnp.eye(6)
+    fd = (loss(w0 + e, cond) - loss(w0 - e, cond)) / 2e-3
+    np.testing.assert_allclose(gw[1, 2], fd, rtol=2e-2, atol=1e-3)
+
+
+def test_diffuse_and_noise_loss():
+    s = diffusion.make_schedule("paper", 10)
+    z0 = jnp.ones((500, 3))
+    z_t, t, eps = diffusion.diffuse(s, z0, jax.random.key(0))
+    assert t.shape == (500,) and int(t.min()) >= 1 and int(t.max()) <= 10
+    assert len(np.unique(np.asarray(t))) == 10
+    np.testing.assert_allclose(z_t, diffusion.q_sample(s, z0, t, eps), rtol=1e-6)
+    assert float(diffusion.noise_loss(eps, eps)) == 0.0
+    np.testing.assert_allclose(diffusion.noise_loss(eps + 2.0, eps), 4.0, rtol=1e-6)
+    mask = jnp.arange(500) < 100
+    pred = eps.at[100:].add(5.0)
+    np.testing.assert_allclose(diffusion.noise_loss(pred, eps, mask), 0.0, atol=1e-7)
+
+
+def test_float64_schedule_and_step():
+    with jax.enable_x64(True):
+        s = diffusion.make_schedule("paper", 10, dtype=jnp.float64)
+        z = jnp.ones((2, 3), jnp.float64)
+        out = diffusion.reverse_step(s, z, 3, z, z)
+        assert out.dtype == jnp.float64
+        z0 = diffusion.sample(s, lambda z, c, t: 0 * z, None, jax.random.key(0), (2, 3))
+        assert z0.dtype == jnp.float64

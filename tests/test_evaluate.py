@@ -1,0 +1,107 @@
+"""K-sample evaluation, the mean-pose baseline, reports and the comparison table."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_train import memory_data, records, tiny_cfg  # noqa: F401  (fixture)
+
+from egohmr_jax import evaluate as ev
+from egohmr_jax import metrics
+from egohmr_jax import train as train_mod
+
+
+def test_frame_errors_reduce_to_the_three_protocols():
+    rng = np.random.default_rng(0)
+    k, b = 10, 3
+    gt = rng.normal(size=(b, 15, 3))
+    samples = gt + 0.1 * rng.normal(size=(k, b, 15, 3))
+    out = jax.device_get(ev.frame_errors(jnp.asarray(samples), jnp.asarray(gt)))
+    hips = [ev._hip_indices()[0], ev._hip_indices()[1]]
+    centre = lambda x: x - x[..., hips, :].mean(-2, keepdims=True)  # noqa: E731
+    s, g = centre(samples), centre(gt)
+    per_sample_pa = np.stack([np.asarray(metrics.pa_mpjpe(s[i], g)) for i in range(k)])
+    per_sample_mp = np.linalg.norm(s - g, axis=-1).mean(-1)
+    np.testing.assert_allclose(out["pa/mean_of_samples"], per_sample_pa.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(out["pa/best_of_k"], per_sample_pa.min(0), rtol=1e-5)
+    np.testing.assert_allclose(out["pa/sample_mean"], metrics.pa_mpjpe(s.mean(0), g), rtol=1e-5)
+    np.testing.assert_allclose(out["mpjpe/mean_of_samples"], per_sample_mp.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(out["mpjpe/best_of_k"], per_sample_mp.min(0), rtol=1e-5)
+    spread = np.sqrt(((s - s.mean(0)) ** 2).sum(-1).mean(0))
+    np.testing.assert_allclose(out["spread_joint"], spread, rtol=1e-5)
+    # Averaging the samples first never does worse than the mean error (triangle inequality).
+    assert np.all(out["mpjpe/sample_mean"] <= out["mpjpe/mean_of_samples"] + 1e-9)
+    assert np.all(out["pa/best_of_k"] <= out["pa/mean_of_samples"])
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    # A module-scoped run needs its own patch of make_source (the fixture is function-scoped).
+    from egohmr_jax.data import pipeline
+    from egohmr_jax.data.pipeline import InMemorySource
+    mp = pytest.MonkeyPatch()
+    mp.setattr(pipeline, "make_source",
+               lambda cfg, split: InMemorySource(records(8 if split == "train" else 5,
+                                                         seed=0 if split == "train" else 1)))
+    run = tmp_path_factory.mktemp("eval") / "run"
+    cfg = tiny_cfg(num_steps=2)
+    train_mod.train(cfg, run, progress=False)
+    yield cfg, run
+    mp.undo()
+
+
+def test_evaluate_is_deterministic_and_writes_reports(trained_run):
+    import dataclasses
+    cfg, run = trained_run
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, batch_size=2))
+    a = ev.evaluate(cfg, run, split="test", num_samples=3, seed=0, progress=False)
+    b = ev.evaluate(cfg, run, split="test", num_samples=3, seed=0, progress=False)
+    c = ev.evaluate(cfg, run, split="test", num_samples=3, seed=1, progress=False)
+    assert a == b
+    assert a["protocols"] != c["protocols"]
+    assert a["num_frames"] == 5 and a["num_samples"] == 3 and a["step"] == 2
+    s = a["protocols"]
+    assert s["best_of_k"]["pa_mpjpe_mm"] <= s["mean_of_samples"]["pa_mpjpe_mm"]
+    assert a["summary"]["pa_mpjpe_mm"] == s["mean_of_samples"]["pa_mpjpe_mm"] > 0
+    assert a["summary"]["spread_mm"] > 0
+    # Actions 0, 1, 2 of the records, weighted by their frame counts.
+    assert {n: v["count"] for n, v in a["per_action"].items()} == {
+        "squatting": 2, "walking": 2, "dancing": 1}
+    counts = np.array([v["count"] for v in a["per_action"].values()])
+    means = np.array([v["pa_mpjpe_mm"] for v in a["per_action"].values()])
+    assert np.isclose((counts * means).sum() / counts.sum(), a["summary"]["pa_mpjpe_mm"])
+    assert len(a["per_joint"]) == 15
+    saved = json.loads((run / "eval_test.json").read_text())
+    assert saved["protocols"] == c["protocols"]  # the last call wrote the files
+    md = (run / "eval_test.md").read_text()
+    assert "PA-MPJPE" in md and "squatting" in md and "left_knee" in md
+
+
+def test_mean_pose_baseline_compare_and_inference_loading(trained_run):
+    cfg, run = trained_run
+    base = ev.mean_pose_baseline(cfg, run, split="test")
+    assert base["num_samples"] == 1 and base["num_frames"] == 5
+    p = base["protocols"]
+    assert p["mean_of_samples"] == p["sample_mean"] == p["best_of_k"]
+    assert (run / "eval_test_mean_pose.json").is_file()
+    # The mean rotation is a proper rotation.
+    rot, betas = ev.mean_weak_pose(cfg)
+    np.testing.assert_allclose(np.einsum("jab,jcb->jac", rot, rot),
+                               np.broadcast_to(np.eye(3), rot.shape), atol=1e-4)
+    np.testing.assert_allclose(betas, np.mean([r["weak_betas"] for r in records(8)], 0),
+                               rtol=1e-5)
+    if not (run / "eval_test.json").is_file():
+        ev.evaluate(cfg, run, num_samples=2, progress=False)
+    table = ev.compare([run, run / "eval_test_mean_pose.json"], names=["egohmr", "mean pose"])
+    lines = table.splitlines()
+    assert lines[0].startswith("| run | PA-MPJPE (a)")
+    assert lines[2].startswith("| egohmr |") and lines[3].startswith("| mean pose |")
+    assert f"{base['summary']['pa_mpjpe_mm']:.1f}" in lines[3]
+    with pytest.raises(FileNotFoundError, match="egohmr evaluate"):
+        ev.compare([run.parent])
+    cfg2, model, variables = ev.load_for_inference(run)
+    assert cfg2 == cfg
+    assert set(variables) == {"params", "batch_stats", "constants"}
+    np.testing.assert_allclose(variables["constants"]["mean_betas"], betas, rtol=1e-5)

@@ -1,0 +1,192 @@
+"""Tests for egohmr_jax/export.py: mesh files, joints JSON, overlays on a fisheye frame."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from egohmr_jax import export
+from egohmr_jax.camera import EquidistantCamera
+
+SIZE = 96
+
+
+@pytest.fixture
+def camera():
+    # A 190-degree equidistant fisheye filling a small square frame.
+    return EquidistantCamera(SIZE, SIZE, f=SIZE / np.radians(190.0), cx=(SIZE - 1) / 2, cy=(SIZE - 1) / 2)
+
+
+@pytest.fixture
+def sphere():
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.2)
+    vertices = np.asarray(mesh.vertices) + np.array([0.0, 0.0, 0.6])  # in front of the lens
+    return vertices, np.asarray(mesh.faces)
+
+
+def chain_joints(n=15):
+    # A line of joints in front of the camera, spanning the view diagonally.
+    t = np.linspace(-1, 1, n)
+    return np.stack([0.3 * t, 0.2 * t, np.full(n, 0.8)], axis=-1)
+
+
+@pytest.mark.parametrize("suffix", ["obj", "ply"])
+def test_save_mesh_round_trips_through_trimesh(tmp_path, sphere, suffix):
+    vertices, faces = sphere
+    path = export.save_mesh(tmp_path / f"body.{suffix}", vertices, faces)
+    loaded = trimesh.load(path, process=False, force="mesh")
+    assert loaded.vertices.shape == vertices.shape and loaded.faces.shape == faces.shape
+    np.testing.assert_allclose(loaded.vertices, vertices, atol=1e-5)
+    np.testing.assert_array_equal(loaded.faces, faces)  # vertex order kept
+
+
+def test_save_mesh_rejects_bad_input(tmp_path, sphere):
+    vertices, faces = sphere
+    with pytest.raises(ValueError, match="mesh format"):
+        export.save_mesh(tmp_path / "body.stl", vertices, faces)
+    with pytest.raises(ValueError, match="indices must lie"):
+        export.save_mesh(tmp_path / "body.obj", vertices, faces + len(vertices))
+    bad = vertices.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        export.save_mesh(tmp_path / "body.obj", bad, faces)
+
+
+def test_joints_json_with_sample_spread(tmp_path):
+    rng = np.random.default_rng(0)
+    joints = chain_joints()
+    samples = joints[None] + rng.normal(scale=0.01, size=(10, 15, 3))
+    names = [f"j{i}" for i in range(15)]
+    record = export.joints_record(joints, names, sample_joints=samples, extra={"betas": np.arange(3.0)})
+    path = export.save_joints_json(tmp_path / "joints.json", record)
+    data = json.loads(path.read_text())
+    np.testing.assert_allclose(data["joints"], joints, atol=1e-6)
+    assert data["joint_names"] == names and data["betas"] == [0.0, 1.0, 2.0]
+    spread = data["samples"]
+    assert spread["num_samples"] == 10 and np.shape(spread["joints"]) == (10, 15, 3)
+    # Isotropic noise of 10 mm per axis: RMS distance to the sample mean ~ sqrt(3 * 9/10) * 10 mm.
+    assert 8.0 < spread["mean_rms_distance_mm"] < 25.0
+    np.testing.assert_allclose(spread["std"], samples.std(axis=0), atol=1e-6)
+
+
+def test_joints_record_checks_shapes():
+    with pytest.raises(ValueError, match="expected \\(3, 3\\)"):
+        export.joints_record(np.zeros((4, 3)), ["a", "b", "c"])
+    with pytest.raises(ValueError, match="differ"):
+        export.joints_record(np.zeros((3, 3)), ["a", "b", "c"], sample_joints=np.zeros((2, 4, 3)))
+
+
+def test_draw_mesh_covers_the_projected_sphere(camera, sphere):
+    vertices, faces = sphere
+    frame = np.zeros((SIZE, SIZE, 3), np.uint8)
+    out = export.draw_mesh(frame, camera, vertices, faces, alpha=0.5)
+    covered = out.any(axis=-1)
+    centre = camera.project(np.array([0.0, 0.0, 0.6]))
+    assert covered[int(round(centre[1])), int(round(centre[0]))]
+    # The sphere's angular radius is asin(0.2 / 0.6); equidistant: r = f * theta.
+    radius_px = camera.f * np.arcsin(0.2 / 0.6)
+    area = covered.sum()
+    assert 0.7 * np.pi * radius_px**2 < area < 1.3 * np.pi * radius_px**2
+    assert not covered[0, 0] and not covered[-1, -1]
+    # Semi-transparent: on a white frame the mesh colour is mixed with white.
+    white = np.full_like(frame, 255)
+    mixed = export.draw_mesh(white, camera, vertices, faces, alpha=0.5)
+    y, x = int(round(centre[1])), int(round(centre[0]))
+    assert np.all(mixed[y, x] > 100) and np.any(mixed[y, x] < 255)
+    assert np.array_equal(frame, np.zeros_like(frame))  # the input is not modified
+
+
+def test_draw_mesh_is_z_sorted(camera):
+    # Two overlapping squares on the optical axis; the near one is tilted so its shading
+    # differs. Whatever the face order in the array, the near one must win at the centre.
+    def square(z, half, tilt_deg):
+        a = np.radians(tilt_deg)
+        corners = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+        v = np.stack([corners[:, 0] * np.cos(a), corners[:, 1], z + corners[:, 0] * np.sin(a)], axis=-1)
+        return v, np.array([[0, 2, 1], [0, 3, 2]])
+
+    near = square(0.5, 0.08, 60.0)
+    far = square(1.0, 0.4, 0.0)
+    frame = np.zeros((SIZE, SIZE, 3), np.uint8)
+    c = int(round(camera.cx))
+    near_alone = export.draw_mesh(frame, camera, *near, alpha=1.0)[c, c]
+    far_alone = export.draw_mesh(frame, camera, *far, alpha=1.0)[c, c]
+    assert near_alone.any() and far_alone.any() and not np.array_equal(near_alone, far_alone)
+    for first, second in ((near, far), (far, near)):
+        vertices = np.concatenate([first[0], second[0]])
+        faces = np.concatenate([first[1], second[1] + 4])
+        both = export.draw_mesh(frame, camera, vertices, faces, alpha=1.0)
+        np.testing.assert_array_equal(both[c, c], near_alone)
+
+
+def test_back_faces_and_points_behind_are_culled(camera, sphere):
+    vertices, faces = sphere
+    frame = np.zeros((SIZE, SIZE, 3), np.uint8)
+    behind = vertices * np.array([1.0, 1.0, -1.0])  # the sphere behind the lens (outside 190 deg)
+    out = export.draw_mesh(frame, camera, behind, faces)
+    assert not out.any()
+    # A square whose faces point away from the lens is culled; turned around, it is drawn.
+    square = np.array([[-0.1, -0.1, 0.5], [0.1, -0.1, 0.5], [0.1, 0.1, 0.5], [-0.1, 0.1, 0.5]])
+    towards = np.array([[0, 2, 1], [0, 3, 2]])
+    assert export.draw_mesh(frame, camera, square, towards).any()
+    assert not export.draw_mesh(frame, camera, square, towards[:, ::-1]).any()
+
+
+def test_skeleton_and_overlay(tmp_path, camera, sphere):
+    vertices, faces = sphere
+    frame = np.full((SIZE, SIZE, 3), 40, np.uint8)
+    joints = chain_joints()
+    bones = [(i, i + 1) for i in range(14)]
+    names = ["left_x"] * 7 + ["right_x"] * 8
+    drawn = export.draw_skeleton(frame, camera, joints, bones, joint_names=names)
+    pixels = camera.project(joints)
+    first, last = np.round(pixels[1]).astype(int), np.round(pixels[-1]).astype(int)
+    assert drawn[first[1], first[0], 1] > 150  # green: a left joint
+    assert drawn[last[1], last[0], 0] > 150  # red: a right joint
+    samples = joints[None] + np.random.default_rng(1).normal(scale=0.02, size=(5, 15, 3))
+    paths = export.export_prediction(
+        tmp_path, "frame", frame=frame, camera=camera, vertices=vertices, faces=faces,
+        joints=joints, joint_names=names, bones=bones, sample_joints=samples,
+    )
+    assert set(paths) == {"obj", "ply", "joints", "overlay", "samples"}
+    for kind in ("overlay", "samples"):
+        image = cv2.imread(str(paths[kind]))
+        assert image is not None and image.shape == (SIZE, SIZE, 3)
+        assert (image != 40).any()  # something was drawn
+    assert trimesh.load(paths["obj"], process=False, force="mesh").vertices.shape == vertices.shape
+
+
+def test_export_defaults_to_mo2cap2_skeleton(tmp_path, camera, sphere):
+    vertices, faces = sphere
+    frame = np.zeros((SIZE, SIZE, 3), np.uint8)
+    paths = export.export_prediction(tmp_path, "f", frame=frame, camera=camera, vertices=vertices,
+                                     faces=faces, joints=chain_joints(), mesh_formats=("obj",))
+    data = json.loads(paths["joints"].read_text())
+    assert data["joint_names"][0] == "neck" and len(data["joint_names"]) == 15
+
+
+def test_place_body_moves_anchor_joint():
+    joints = chain_joints()
+    vertices = np.random.default_rng(0).normal(size=(20, 3))
+    anchor = np.array([0.0, -0.1, -0.05])
+    moved_v, moved_j = export.place_body(vertices, joints, anchor, anchor_joint=3)
+    np.testing.assert_allclose(moved_j[3], anchor)
+    np.testing.assert_allclose(moved_v - vertices, np.broadcast_to(anchor - joints[3], vertices.shape))
+
+
+def test_read_image_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.png"):
+        export.read_image(tmp_path / "missing.png")
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(b"not a jpeg")
+    with pytest.raises(ValueError, match="broken.jpg"):
+        export.read_image(broken)
+    good = tmp_path / "good.png"
+    rgb = np.zeros((4, 5, 3), np.uint8)
+    rgb[..., 0] = 200
+    export.write_png(good, rgb)
+    np.testing.assert_array_equal(export.read_image(good), rgb)  # RGB order preserved

@@ -1,0 +1,65 @@
+"""Checkpoint / resume: exact continuation, and no unreadable latest checkpoint."""
+
+import shutil
+
+import jax
+import numpy as np
+import pytest
+from test_train import _params_equal, memory_data, tiny_cfg  # noqa: F401  (fixture)
+
+from egohmr_jax import train as train_mod
+from egohmr_jax.nets.discriminator import Discriminator
+from egohmr_jax.nets.egohmr import EgoHMR
+
+
+def _restore(run, cfg):
+    target = train_mod.create_train_state(cfg, EgoHMR(cfg.model), Discriminator(),
+                                          jax.random.key(0))
+    manager = train_mod.checkpoint_manager(run, cfg)
+    try:
+        return train_mod.restore_checkpoint(manager, target)
+    finally:
+        manager.close()
+
+
+def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path):  # noqa: F811
+    k = 2
+    straight = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True),
+                               tmp_path / "straight", progress=False)
+    train_mod.train(tiny_cfg(num_steps=k, async_checkpoint=True), tmp_path / "split",
+                    progress=False)
+    resumed = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True),
+                              tmp_path / "split", resume=True, progress=False)
+    assert straight["steps"] == resumed["steps"] == 2 * k and resumed["start_step"] == k
+    cfg = tiny_cfg()
+    a, data_a, step_a = _restore(tmp_path / "straight", cfg)
+    b, data_b, step_b = _restore(tmp_path / "split", cfg)
+    assert step_a == step_b == 2 * k
+    assert _params_equal(a.params, b.params)
+    assert _params_equal(a.disc_params, b.disc_params)
+    assert _params_equal(a.opt_state, b.opt_state)
+    assert _params_equal(a.batch_stats, b.batch_stats)
+    assert data_a == data_b  # the data iterator is at the same position
+    # The last logged losses agree too (same batches, same keys).
+    last = lambda run: train_mod.read_metrics(run / "metrics.jsonl")[-1]["loss"]  # noqa: E731
+    assert last(tmp_path / "straight") == last(tmp_path / "split")
+
+
+def test_interrupted_or_damaged_latest_checkpoint_is_not_used(memory_data, tmp_path):  # noqa: F811
+    run = tmp_path / "run"
+    train_mod.train(tiny_cfg(num_steps=2, checkpoint_every=1), run, progress=False)
+    ckpt = run / "checkpoints"
+    assert sorted(int(p.name) for p in ckpt.iterdir() if p.name.isdigit()) == [1, 2]
+    # A save killed midway leaves only orbax's temporary directory: never a step.
+    shutil.copytree(ckpt / "2", ckpt / "7.orbax-checkpoint-tmp-1234")
+    # A step directory damaged after the fact (its array data deleted) is skipped.
+    shutil.copytree(ckpt / "2", ckpt / "5")
+    for path in sorted((ckpt / "5" / "state").rglob("*"), reverse=True):
+        if path.is_file() and "metadata" not in path.name:
+            path.unlink()
+    with pytest.warns(UserWarning, match="step 5 .* unreadable"):
+        state, _, step = _restore(run, tiny_cfg())
+    assert step == 2 and int(state.step) == 2
+    # Resuming continues from the newest readable checkpoint.
+    out = train_mod.train(tiny_cfg(num_steps=3), run, resume=True, progress=False)
+    assert out["start_step"] == 2 and out["steps"] == 3
