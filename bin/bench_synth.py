@@ -59,6 +59,18 @@ def replace_section(text: str, body: str) -> str:
     return head + block
 
 
+def write_sheet(gen, out, model=None):
+    """docs/images/synthetic_contact_sheet.png: one frame per sequence (seq_len 1), so the
+    sheet shows many subjects, actions and scenes; train subjects on top, test below."""
+    cfg = gen.SynthConfig(frames_train=8, frames_val=0, frames_test=8, seq_len=1)
+    root = os.path.join(out, "sheet")
+    gen.generate(cfg, root, progress=False, workers=1, model=model)
+    os.makedirs(os.path.join(ROOT, "docs", "images"), exist_ok=True)
+    dst = os.path.join(ROOT, "docs", "images", "synthetic_contact_sheet.png")
+    shutil.copyfile(os.path.join(root, "contact_sheet.png"), dst)
+    print(f"wrote {dst}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=400, help="train frames to generate (demo config: 2000)")
@@ -67,10 +79,14 @@ def main(argv=None):
     ap.add_argument("--single-frames", type=int, default=40, help="frames for the 1-process render baseline")
     ap.add_argument("--out", default=None, help="output folder (default: a temporary one, removed)")
     ap.add_argument("--write", action="store_true", help="rewrite docs/benchmarks.md section and the contact sheet")
+    ap.add_argument("--sheet-only", action="store_true", help="only remake docs/images/synthetic_contact_sheet.png")
     args = ap.parse_args(argv)
 
     gen = importlib.import_module("egohmr_jax.data.synthetic.generate")
     out = args.out or tempfile.mkdtemp(prefix="bench_synth_")
+    if args.sheet_only:
+        write_sheet(gen, out)
+        return
     machine, versions = _machine(), _versions()
     cfg = gen.SynthConfig(frames_train=args.frames, frames_val=0, frames_test=max(16, args.frames // 10), frame_size=args.frame_size)
     t0 = time.perf_counter()
@@ -105,11 +121,19 @@ are lower bounds.
 {table}
 
 Training consumes far fewer frames: one ResNet-50 at 384 px trains at about 0.6-0.85 img/s on
-this 2-core machine (FACTS.md, measured separately), and EgoHMR runs two encoders per frame,
-so generation with both cores outpaces training by well over the 4x the issue asks for.
+this 2-core machine (FACTS.md, measured separately) and EgoHMR runs two encoders per frame, so
+training takes at most ~0.43 frames/s; end-to-end generation here is {frames / total / 0.43:.1f}x that
+(the issue asks for at least 4x).
 Per-frame render cost splits roughly into rasterisation, shading, the ray-cast background and
 JPEG encoding; `RenderConfig(supersample=1)` roughly halves the render time at the cost of
 aliased silhouettes.
+"""
+    end_load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    body += f"""
+Load average at the end: {end_load:.1f}. Worker processes only add throughput when cores are
+free: on a machine whose load average is far above its core count the two workers share
+about one core's worth of time, and the 2-worker row can even fall below the 1-process row
+(whose numpy/OpenCV calls also use library threads).
 """
     print(f"\n{SECTION}\n\n{body}")
     if args.write:
@@ -117,9 +141,8 @@ aliased silhouettes.
         old = open(path).read() if os.path.exists(path) else ""
         with open(path, "w") as f:
             f.write(replace_section(old, body))
-        os.makedirs(os.path.join(ROOT, "docs", "images"), exist_ok=True)
-        shutil.copyfile(os.path.join(out, "multi", "contact_sheet.png"), os.path.join(ROOT, "docs", "images", "synthetic_contact_sheet.png"))
-        print(f"wrote {path} and docs/images/synthetic_contact_sheet.png")
+        print(f"wrote {path}")
+        write_sheet(gen, out, model)
     if args.out is None:
         shutil.rmtree(out, ignore_errors=True)
 

@@ -39,16 +39,16 @@ model:
   regression_stages: 2
 train:
   batch_size: 32
-  num_steps: 1500
+  num_steps: 600        # ~0.5 s/step at batch 32 on the shared 2-core machine (untuned)
   optimizer: adamw
   learning_rate: 1.0e-3
   weight_decay: 1.0e-4
   disc_learning_rate: 1.0e-3
   log_every: 25
-  val_every: 500
+  val_every: 300
   val_num_samples: 2
   val_max_frames: 64
-  checkpoint_every: 500
+  checkpoint_every: 300
   keep_checkpoints: 2
 eval:
   num_samples: 10

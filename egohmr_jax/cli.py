@@ -30,8 +30,9 @@ __all__ = ["main", "build_parser", "FAST_OVERRIDES", "DEMO_CONFIG"]
 
 DEMO_CONFIG = "synthetic_tiny"
 
-#: What `egohmr demo --fast` changes: a handful of tiny frames and steps, to check the
-#: whole path in well under a minute (tests use it). The numbers it prints mean nothing.
+#: What `egohmr demo --fast` changes: a handful of tiny frames and steps, to check every
+#: stage of the demo (tests use it); most of its time is XLA compilation. The numbers it
+#: prints mean nothing.
 FAST_OVERRIDES = (
     "synth.frames_train=24",
     "synth.frames_val=4",
@@ -48,6 +49,9 @@ FAST_OVERRIDES = (
     "eval.num_samples=2",
     "eval.batch_size=8",
 )
+
+#: Subcommands that compile XLA programs (the others never import jax).
+_JAX_COMMANDS = ("demo", "train", "evaluate", "predict")
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -294,8 +298,13 @@ def cmd_convert_pare(args) -> int:
         if len(values) != 9:
             raise UsageError(f"--exo-to-ego needs 9 numbers (a row-major 3x3 rotation), got {len(values)}")
         kwargs["exo_to_ego"] = np.asarray(values, dtype=np.float64).reshape(3, 3)
-    result = convert_pare(args.input, args.output, **kwargs)
-    _say(f"wrote {args.output}" + (f": {result}" if isinstance(result, (int, str)) else ""))
+    if args.track is not None:
+        kwargs["track"] = int(args.track) if args.track.lstrip("-").isdigit() else args.track
+    inputs = args.input[0] if len(args.input) == 1 else list(args.input)
+    result = convert_pare(inputs, args.output, frame_name_format=args.frame_name_format,
+                          name_prefix=args.name_prefix, **kwargs)
+    count = f": {len(result)} frames" if hasattr(result, "__len__") else ""
+    _say(f"wrote {args.output}{count}")
     return 0
 
 
@@ -348,7 +357,20 @@ def _same_run_config(workdir: Path, cfg) -> bool | None:
         return False
 
 
-def _train_or_reuse(cfg, workdir: Path, label: str, *, progress: bool) -> dict:
+def _latest_step(workdir: Path, cfg) -> int | None:
+    from egohmr_jax.train import checkpoint_manager
+
+    if not (workdir / "checkpoints").is_dir():
+        return None
+    manager = checkpoint_manager(workdir, cfg)
+    try:
+        return manager.latest_step()
+    finally:
+        manager.close()
+
+
+def _train_or_reuse(cfg, workdir: Path, label: str, *, progress: bool) -> dict | None:
+    """Train, continue an interrupted run of the same config, or skip a finished one."""
     from egohmr_jax.train import train
 
     state = _same_run_config(workdir, cfg)
@@ -356,13 +378,33 @@ def _train_or_reuse(cfg, workdir: Path, label: str, *, progress: bool) -> dict:
         raise FileExistsError(
             f"{workdir} holds a run with a different config; remove it or pass another --out")
     if state is True:
-        _say(f"[{label}] continuing the run in {workdir}")
+        latest = _latest_step(workdir, cfg)
+        if latest is not None and cfg.train.num_steps is not None and latest >= cfg.train.num_steps:
+            _say(f"[{label}] reusing the finished run in {workdir} (step {latest})")
+            return None
+        _say(f"[{label}] continuing the run in {workdir} from step {latest or 0}")
     return train(cfg, workdir, resume=state is True, progress=progress)
+
+
+def _enable_compilation_cache() -> None:
+    """Keep compiled XLA programs on disk so that a rerun skips the compile (minutes on a
+    small CPU). EGOHMR_COMPILATION_CACHE=DIR picks the folder, =off disables it."""
+    setting = os.environ.get("EGOHMR_COMPILATION_CACHE", "")
+    if setting.lower() in ("off", "0", "false", "no"):
+        return
+    folder = Path(setting).expanduser() if setting else Path.home() / ".cache" / "egohmr-jax" / "xla"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    except (OSError, AttributeError, ValueError):
+        pass  # a read-only home or an older jax: compile as usual
 
 
 def cmd_demo(args) -> int:
     from egohmr_jax import evaluate as ev
-    from egohmr_jax import export
     from egohmr_jax.config import override
 
     start = time.time()
@@ -437,8 +479,9 @@ def _demo_summary(egohmr: dict, regression: dict, mean: dict) -> str:
     ours, reg, base = pa(egohmr), pa(regression), pa(mean)
     if ours is None or base is None:
         return "no ground truth in the test split: nothing to compare"
-    lines = [f"EgoHMR: {ours:.1f} mm PA-MPJPE vs {base:.1f} mm for the mean pose "
-             f"({100 * (base - ours) / base:+.0f}% better)"]
+    change = 100 * (base - ours) / base
+    verdict = f"{change:.0f}% lower" if change >= 0 else f"{-change:.0f}% higher"
+    lines = [f"EgoHMR: {ours:.1f} mm PA-MPJPE, {verdict} than the mean pose's {base:.1f} mm"]
     if reg is not None:
         lines.append(f"direct regression with the same budget: {reg:.1f} mm")
     return "; ".join(lines)
@@ -483,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="egohmr", formatter_class=_Formatter,
         description="EgoHMR in JAX: egocentric human mesh recovery from one fisheye frame.",
         epilog=textwrap.dedent("""\
-            Start with `egohmr demo` (about ten minutes on a laptop CPU).
+            Start with `egohmr demo`: synthetic data, training, evaluation and a mesh.
             Errors print one line and exit 2; EGOHMR_DEBUG=1 shows the traceback."""))
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -496,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
         overlay for a test frame. Rerunning with the same --out reuses what is done."""))
     p.add_argument("--out", "-o", default="runs/demo", metavar="DIR", help="output folder (default: runs/demo)")
     p.add_argument("--fast", action="store_true",
-                   help="tiny frames and a few steps: checks the pipeline in under a minute (numbers meaningless)")
+                   help="tiny frames and 3 steps: a smoke test of every stage (numbers meaningless)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
     _add_config_args(p, help_config=f"config to train (default: {DEMO_CONFIG})")
     p.set_defaults(func=cmd_demo)
@@ -567,10 +610,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("convert-pare", formatter_class=_Formatter, help="PARE output -> weak-label .npz",
                        description="Convert PARE predictions (a video-mode pickle or a folder of image-mode "
                                    "pickles) into egohmr's weak-label .npz (pose 24x3x3, betas 10).")
-    p.add_argument("input", metavar="INPUT", help="PARE output pickle or folder")
+    p.add_argument("input", nargs="+", metavar="INPUT",
+                   help="PARE output pickle(s) or folder(s) of per-image pickles (concatenated)")
     p.add_argument("output", metavar="OUT", help="output .npz")
     p.add_argument("--exo-to-ego", metavar="R",
                    help="3x3 rotation (9 numbers, row-major) applied to PARE's global orientation")
+    p.add_argument("--frame-name-format", default="{:06d}",
+                   help="video mode: frame id -> frame name (default {:06d})")
+    p.add_argument("--name-prefix", default="", help="folder prepended to every frame name (identity/seq)")
+    p.add_argument("--track", help="video mode: the track id to use (default: the longest track)")
     p.set_defaults(func=cmd_convert_pare)
 
     p = sub.add_parser("smpl-info", formatter_class=_Formatter, help="describe an SMPL model file",
@@ -599,6 +647,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = os.environ.get("EGOHMR_DEBUG", "") not in ("", "0")
+    if args.command in _JAX_COMMANDS:
+        _enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -356,8 +356,12 @@ def _build(cls: type, mapping: Mapping[str, Any], prefix: str, root: type | None
     except ConfigError:
         raise
     except (ValueError, TypeError) as exc:
-        # A section's own __post_init__ checks; name the section so the user knows where.
-        raise ConfigError(f"{prefix or cls.__name__}: {_one_line(exc)}") from exc
+        # A section's own __post_init__ checks; name the section unless the message does.
+        message = _one_line(exc)
+        where = prefix or cls.__name__
+        if prefix and message.startswith(f"{prefix}."):
+            raise ConfigError(message) from exc
+        raise ConfigError(f"{where}: {message}") from exc
 
 
 def from_dict(cls: type, data: Mapping[str, Any], *, prefix: str = "") -> Any:

@@ -234,8 +234,10 @@ def _restore_state(cfg, workdir, step: int | None = None):
     from egohmr_jax import train as train_mod
 
     model, disc = EgoHMR(cfg.model), Discriminator()
+    # Only the shapes matter here: the checkpoint holds the weights, so skip the pretrained file.
+    shapes_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, pretrained_encoder=None))
     target = jax.eval_shape(
-        lambda k: train_mod.create_train_state(cfg, model, disc, k),
+        lambda k: train_mod.create_train_state(shapes_cfg, model, disc, k),
         jax.random.key_data(jax.random.key(0)))
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device),

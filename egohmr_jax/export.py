@@ -413,10 +413,11 @@ def export_prediction(
 
 # ------------------------------------------------------------------------- model -> files
 
-#: Fallback position (metres, camera frame) of the neck joint below a head-mounted,
+#: Fallback position (metres, camera frame) of the neck joint for a head-mounted,
 #: downward-looking fisheye, used to place predicted bodies when the run's data gives no
-#: ground truth to measure it from (see `neck_anchor`).
-DEFAULT_NECK_IN_CAMERA = (0.0, 0.05, 0.12)
+#: ground truth to measure it from (see `neck_anchor`). The average of the synthetic rig
+#: (camera 13 cm in front of and 8 cm above the head joint, pitched down 55-75 degrees).
+DEFAULT_NECK_IN_CAMERA = (0.0, -0.14, 0.19)
 _NECK = 0  # Mo2Cap2 index of the neck
 
 

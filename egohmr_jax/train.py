@@ -67,6 +67,9 @@ class TrainConfig:
     async_checkpoint: bool = True
     distributed: bool = False       # call jax.distributed.initialize() before touching devices
     num_devices: int | None = None  # devices on the 'data' axis; None = all
+    # ImageNet ResNet weights for both encoders, from `egohmr convert-weights` (the paper
+    # starts from ImageNet); None trains the encoders from scratch.
+    pretrained_encoder: str | None = None
 
 
 class NonFiniteLossError(RuntimeError):
@@ -219,7 +222,24 @@ def create_train_state(cfg, model, disc, key, *, mean_betas=None,
         if mb.shape != current.shape:
             raise ValueError(f"mean_betas has shape {mb.shape}, the model expects {current.shape}")
         state = state.replace(constants={**state.constants, "mean_betas": mb})
+    if cfg.train.pretrained_encoder:
+        state = load_pretrained_encoders(state, cfg.train.pretrained_encoder, cfg.model)
     return state
+
+
+def load_pretrained_encoders(state: TrainState, path, model_cfg) -> TrainState:
+    """Replace every ResNet encoder of the state by the converted weights in `path`.
+
+    The optimizer state needs no change: Adam's moments start at zero whatever the params.
+    """
+    from egohmr_jax import weights
+
+    encoder = weights.load_converted(
+        path, stage_sizes=model_cfg.encoder_stage_sizes, width=model_cfg.encoder_width)
+    variables = {"params": state.params, "batch_stats": state.batch_stats}
+    for where in weights.find_resnet_paths(state.params):
+        variables = weights.graft_encoder(variables, encoder, where)
+    return state.replace(params=variables["params"], batch_stats=variables["batch_stats"])
 
 
 def _init_fn(cfg, model, disc):
@@ -429,14 +449,16 @@ def replicate(tree, mesh: Mesh):
 def weak_label_arrays(source, max_records: int | None = None):
     """(pose (N,24,3,3), betas (N,10)) of the source's frames that have weak labels.
 
-    Uses the source's in-memory label tables (`weak_pose`, `weak_betas`, `has_weak`
-    attributes, as the readers keep them) when present; otherwise reads records. `max_records` evenly subsamples large sets.
+    Uses the source's in-memory label tables when present (`weak_pose`, `weak_betas`,
+    `has_weak` as attributes, like the real-data readers, or in a `labels` mapping, like the
+    synthetic source); otherwise reads records. `max_records` evenly subsamples large sets.
     """
-    table_pose = getattr(source, "weak_pose", None)
-    table_betas = getattr(source, "weak_betas", None)
+    tables = getattr(source, "labels", None)
+    tables = tables if isinstance(tables, Mapping) else vars(source) if hasattr(source, "__dict__") else {}
+    table_pose, table_betas = tables.get("weak_pose"), tables.get("weak_betas")
     if isinstance(table_pose, np.ndarray) and isinstance(table_betas, np.ndarray):
         # Readers keep the label tables in memory: no image needs decoding.
-        keep = getattr(source, "has_weak", None)
+        keep = tables.get("has_weak")
         keep = np.ones(len(table_pose), bool) if keep is None else np.asarray(keep, bool)
         pose, betas = table_pose[keep], table_betas[keep]
         if len(pose) == 0:

@@ -256,12 +256,24 @@ def convert_weights(
     WeightConversionError (mismatched keys), FileNotFoundError or ImportError (a reader's
     package is absent).
     """
-    in_path, out_path = os.fspath(in_path), os.fspath(out_path)
+    variables = convert_state_dict(
+        load_state_dict(in_path), stage_sizes=stage_sizes, width=width, source=os.fspath(in_path)
+    )
+    save_converted(variables, out_path, stage_sizes=stage_sizes, width=width)
+    return variables
+
+
+def save_converted(
+    variables: Mapping[str, Any],
+    out_path: str | os.PathLike,
+    *,
+    stage_sizes: Sequence[int],
+    width: int,
+) -> None:
+    """Write encoder variables {'params', 'batch_stats'} in the format `load_converted` reads."""
+    out_path = os.fspath(out_path)
     if not out_path.endswith(".npz"):
         raise ValueError(f"converted weights are written as .npz; got output path {out_path}")
-    variables = convert_state_dict(
-        load_state_dict(in_path), stage_sizes=stage_sizes, width=width, source=in_path
-    )
     arrays = _flatten(variables)
     arrays[_META_STAGE_SIZES] = np.asarray(tuple(stage_sizes), dtype=np.int64)
     arrays[_META_WIDTH] = np.asarray(width, dtype=np.int64)
@@ -270,9 +282,8 @@ def convert_weights(
         os.makedirs(out_dir, exist_ok=True)
     # Write then rename, so an interrupted conversion never leaves a truncated file behind.
     tmp_path = out_path[: -len(".npz")] + ".partial.npz"
-    np.savez(tmp_path, **arrays)
+    np.savez(tmp_path, **{k: np.asarray(v) for k, v in arrays.items()})
     os.replace(tmp_path, out_path)
-    return variables
 
 
 def load_converted(
@@ -370,7 +381,7 @@ def graft_encoder(
                 f"cannot graft into {collection}/{where}:\n  " + "\n  ".join(lines)
             )
         parent[names[-1]] = _unflatten(
-            {k: jnp.asarray(source[k], dtype=np.result_type(target[k])) for k in target}
+            {k: jnp.asarray(source[k], dtype=target[k].dtype) for k in target}
         )
     return out
 

@@ -154,9 +154,20 @@ def test_checkout_launcher_runs():
 
 @pytest.fixture(scope="module")
 def fast_demo(tmp_path_factory):
+    import os
+
     out = tmp_path_factory.mktemp("demo")
-    code = cli.main(["demo", "--fast", "--quiet", "--out", str(out)])
-    return code, out
+    # Compiled programs go to a throwaway cache, not the user's ~/.cache.
+    previous = os.environ.get("EGOHMR_COMPILATION_CACHE")
+    os.environ["EGOHMR_COMPILATION_CACHE"] = str(tmp_path_factory.mktemp("xla_cache"))
+    try:
+        code = cli.main(["demo", "--fast", "--quiet", "--out", str(out)])
+        yield code, out
+    finally:
+        if previous is None:
+            os.environ.pop("EGOHMR_COMPILATION_CACHE", None)
+        else:
+            os.environ["EGOHMR_COMPILATION_CACHE"] = previous
 
 
 @pytest.mark.slow
@@ -189,7 +200,7 @@ def test_demo_rerun_reuses_and_predict_writes_files(fast_demo, capsys, tmp_path)
     # A second run with the same --out reuses the data and the finished runs.
     code, stdout, err = run_cli(["demo", "--fast", "--quiet", "--out", str(out)], capsys)
     assert code == 0, err
-    assert "reusing" in stdout and "continuing" in stdout
+    assert stdout.count("reusing") == 3  # the data and both finished runs
     images = sorted((out / "data" / "test" / "images").iterdir())[:2]
     code, stdout, err = run_cli(["predict", str(out / "egohmr"), *map(str, images), "--out",
                                  str(tmp_path), "--samples", "3"], capsys)
@@ -202,3 +213,37 @@ def test_demo_rerun_reuses_and_predict_writes_files(fast_demo, capsys, tmp_path)
     # A run with a different config in the same place is refused, not overwritten.
     code, _, err = run_cli(["demo", "--fast", "--quiet", "--out", str(out), "--set", "train.seed=5"], capsys)
     assert_one_line_error(code, err, "different config")
+
+
+def test_convert_pare_folder_of_image_pickles(capsys, tmp_path):
+    import pickle
+
+    import numpy as np
+
+    folder = tmp_path / "pare"
+    folder.mkdir()
+    for i in range(3):
+        with open(folder / f"{i:06d}.pkl", "wb") as f:
+            pickle.dump({"pred_pose": np.tile(np.eye(3, dtype=np.float32), (1, 24, 1, 1)),
+                         "pred_shape": np.full((1, 10), i, np.float32)}, f)
+    out = tmp_path / "weak.npz"
+    code, stdout, err = run_cli(["convert-pare", str(folder), str(out)], capsys)
+    assert code == 0, err
+    assert "3 frames" in stdout
+    with np.load(out) as data:
+        assert data["pose"].shape == (3, 24, 3, 3) and data["betas"].shape == (3, 10)
+        np.testing.assert_allclose(sorted(data["betas"][:, 0]), [0, 1, 2])
+    code, _, err = run_cli(["convert-pare", str(folder), str(out), "--exo-to-ego", "1 0 0"], capsys)
+    assert_one_line_error(code, err, "9 numbers")
+
+
+def test_smpl_info_on_a_saved_model(capsys, tmp_path):
+    from egohmr_jax import smpl
+
+    path = tmp_path / "body.npz"
+    smpl.save_npz(smpl.load_default(), path)
+    code, stdout, err = run_cli(["smpl-info", str(path)], capsys)
+    assert code == 0, err
+    assert "vertices" in stdout and "body.npz" in stdout
+    code, _, err = run_cli(["smpl-info", str(tmp_path / "SMPL_NEUTRAL.pkl")], capsys)
+    assert_one_line_error(code, err, "SMPL_NEUTRAL.pkl")

@@ -6,7 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import memory_data, records, tiny_cfg  # noqa: F401  (fixture)
+from test_train import (  # noqa: F401  (fixtures)
+    persistent_xla_cache, records, tiny_cfg)
 
 from egohmr_jax import evaluate as ev
 from egohmr_jax import metrics
@@ -45,17 +46,21 @@ def trained_run(tmp_path_factory):
     mp.setattr(pipeline, "make_source",
                lambda cfg, split: InMemorySource(records(8 if split == "train" else 5,
                                                          seed=0 if split == "train" else 1)))
+    import dataclasses
     run = tmp_path_factory.mktemp("eval") / "run"
-    cfg = tiny_cfg(num_steps=2)
-    train_mod.train(cfg, run, progress=False)
+    # Validation with the K and batch size the tests below use: one compiled sampler.
+    cfg = tiny_cfg(num_steps=2, val_every=2, val_num_samples=3, val_max_frames=4)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, batch_size=2))
+    summary = train_mod.train(cfg, run, progress=False)
+    assert summary["val_pa_mpjpe_mm"] > 0
+    rows = train_mod.read_metrics(run / "metrics.jsonl")
+    assert [r["step"] for r in rows if "val/pa_mpjpe_mm" in r] == [2]
     yield cfg, run
     mp.undo()
 
 
 def test_evaluate_is_deterministic_and_writes_reports(trained_run):
-    import dataclasses
     cfg, run = trained_run
-    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, batch_size=2))
     a = ev.evaluate(cfg, run, split="test", num_samples=3, seed=0, progress=False)
     b = ev.evaluate(cfg, run, split="test", num_samples=3, seed=0, progress=False)
     c = ev.evaluate(cfg, run, split="test", num_samples=3, seed=1, progress=False)

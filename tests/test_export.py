@@ -190,3 +190,45 @@ def test_read_image_errors(tmp_path):
     rgb[..., 0] = 200
     export.write_png(good, rgb)
     np.testing.assert_array_equal(export.read_image(good), rgb)  # RGB order preserved
+
+
+def _cfg(tmp_path, **data):
+    from types import SimpleNamespace
+
+    from egohmr_jax.data.pipeline import DataConfig
+
+    return SimpleNamespace(data=DataConfig(**{"dataset": "synthetic", "root": str(tmp_path), **data}))
+
+
+def test_neck_anchor_from_synthetic_labels(tmp_path):
+    (tmp_path / "train").mkdir()
+    joints = np.zeros((5, 15, 3), np.float32)
+    joints[:, 0] = [[0.01 * i, -0.15, 0.2] for i in range(5)]
+    np.savez(tmp_path / "train" / "labels.npz", gt_joints=joints)
+    np.testing.assert_allclose(export.neck_anchor(_cfg(tmp_path)), [0.02, -0.15, 0.2], atol=1e-6)
+    # Nothing to measure: the documented default.
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    np.testing.assert_allclose(export.neck_anchor(_cfg(empty, dataset="egopw")), export.DEFAULT_NECK_IN_CAMERA)
+
+
+def test_camera_for_reads_meta_calibration_and_fits_the_frame(tmp_path, camera):
+    from egohmr_jax.camera import OcamCamera, camera_to_dict, default_egocentric_ocam
+
+    (tmp_path / "meta.json").write_text(json.dumps({"camera": camera_to_dict(camera)}))
+    cfg = _cfg(tmp_path)
+    assert export.camera_for(cfg, (SIZE, SIZE, 3)) == camera
+    doubled = export.camera_for(cfg, (2 * SIZE, 2 * SIZE, 3))  # same lens, larger frame
+    point = np.array([0.1, -0.05, 0.5])
+    np.testing.assert_allclose(doubled.project(point), 2 * camera.project(point) + 0.5, atol=1e-6)
+    # An EgoPW calibration file wins over the meta; a full 1280x1024 lens fits its centre square.
+    calibration = tmp_path / "calib.json"
+    default_egocentric_ocam().to_json(calibration)
+    ocam = export.camera_for(_cfg(tmp_path, calibration=str(calibration)), (1024, 1024, 3))
+    assert isinstance(ocam, OcamCamera) and (ocam.width, ocam.height) == (1024, 1024)
+    with pytest.raises(ValueError, match="pass the frame's own calibration"):
+        export.camera_for(_cfg(tmp_path, calibration=str(calibration)), (300, 200, 3))
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(ValueError, match="broken.json"):
+        export.camera_for(cfg, (SIZE, SIZE, 3), broken)

@@ -8,8 +8,14 @@ from egohmr_jax.nets.egohmr import ModelOutput
 from egohmr_jax.smpl.rotations import axis_angle_to_matrix, matrix_to_rot6d
 
 
+def _key(seed):
+    # RBG keys compile much faster than threefry on CPU, which dominates these tiny tests.
+    return jax.random.key(seed, impl="rbg")
+
+
 def _rotations(seed, shape):
-    return axis_angle_to_matrix(0.5 * jax.random.normal(jax.random.key(seed), shape + (3,)))
+    rng = np.random.default_rng(seed)
+    return jax.jit(axis_angle_to_matrix)(jnp.asarray(0.5 * rng.standard_normal(shape + (3,)), jnp.float32))
 
 
 def test_defaults_are_the_official_weights():
@@ -30,7 +36,7 @@ def test_orthonormal_loss_zero_on_rotations_and_positive_otherwise():
 
 def test_parameter_losses_reduction():
     pose = _rotations(1, (4, 24))
-    betas = jax.random.normal(jax.random.key(2), (4, 10))
+    betas = jax.random.normal(_key(2), (4, 10))
     zero = losses.parameter_losses(pose, betas, pose, betas)
     assert all(float(v) == 0.0 for v in zero.values())
     off = losses.parameter_losses(pose + 0.1, betas + 1.0, pose, betas)
@@ -56,14 +62,14 @@ def test_adversarial_least_squares():
 
 def test_diffusion_target_noise():
     pose = _rotations(3, (200, 24))
-    clean = losses.diffusion_target(pose, jax.random.key(0), 0.0)
+    clean = losses.diffusion_target(pose, _key(0), 0.0)
     np.testing.assert_allclose(clean, matrix_to_rot6d(pose))
-    noisy = losses.diffusion_target(pose, jax.random.key(0), 0.005)
+    noisy = losses.diffusion_target(pose, _key(0), 0.005)
     np.testing.assert_allclose(np.std(np.asarray(noisy - clean)), 0.005, rtol=0.05)
 
 
 def _output(seed, with_local=True):
-    k = jax.random.split(jax.random.key(seed), 6)
+    k = jax.random.split(_key(seed), 6)
     pose6d = matrix_to_rot6d(_rotations(seed, (2, 24)))
     return ModelOutput(
         pose6d_full=pose6d,
@@ -112,7 +118,7 @@ class _ToyBody:
 def test_joint_loss_uses_smpl_forward_joints(monkeypatch):
     from egohmr_jax import smpl
 
-    offsets = jax.random.normal(jax.random.key(0), (24, 3))
+    offsets = jax.random.normal(_key(0), (24, 3))
 
     def forward_joints(model, betas, body_pose, global_orient, transl=None):
         rots = jnp.concatenate([global_orient[:, None], body_pose], axis=1)

@@ -3,9 +3,9 @@
 import shutil
 
 import jax
-import numpy as np
 import pytest
-from test_train import _params_equal, memory_data, tiny_cfg  # noqa: F401  (fixture)
+from test_train import (  # noqa: F401  (fixtures)
+    _params_equal, memory_data, persistent_xla_cache, tiny_cfg)
 
 from egohmr_jax import train as train_mod
 from egohmr_jax.nets.discriminator import Discriminator
@@ -61,5 +61,6 @@ def test_interrupted_or_damaged_latest_checkpoint_is_not_used(memory_data, tmp_p
         state, _, step = _restore(run, tiny_cfg())
     assert step == 2 and int(state.step) == 2
     # Resuming continues from the newest readable checkpoint.
-    out = train_mod.train(tiny_cfg(num_steps=3), run, resume=True, progress=False)
+    with pytest.warns(UserWarning, match="step 5 .* unreadable"):
+        out = train_mod.train(tiny_cfg(num_steps=3), run, resume=True, progress=False)
     assert out["start_step"] == 2 and out["steps"] == 3

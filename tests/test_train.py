@@ -1,7 +1,8 @@
 """Train step and loop on the tiny model (ResNet (1,1,1,1) width 8, 32 px, T = 10)."""
 
-import dataclasses
 import json
+import os
+import tempfile
 
 import jax
 import numpy as np
@@ -15,6 +16,25 @@ from egohmr_jax.nets.discriminator import Discriminator
 from egohmr_jax.nets.egohmr import EgoHMR, ModelConfig
 from egohmr_jax.smpl.rotations import axis_angle_to_matrix
 from egohmr_jax.train import TrainConfig
+
+
+XLA_CACHE_DIR = os.environ.get("EGOHMR_TEST_XLA_CACHE",
+                               os.path.join(tempfile.gettempdir(), "egohmr_jax_test_xla_cache"))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def persistent_xla_cache():
+    """Compiling the tiny train step takes minutes on a loaded 2-core CPU, so compiled
+    programs are kept on disk and reused by later test files, subprocesses and runs."""
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    old = {n: getattr(jax.config, n) for n in names}
+    jax.config.update("jax_compilation_cache_dir", XLA_CACHE_DIR)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    yield
+    for n, v in old.items():
+        jax.config.update(n, v)
 
 
 def tiny_cfg(**train_overrides) -> Config:

@@ -405,6 +405,8 @@ def sample_poses(
 
     Eval mode (train=False). Returns a ModelOutput whose arrays have a leading K axis,
     e.g. rotmat (K, B, 24, 3, 3); blend_weights and betas are the same for every sample.
+    With threefry keys (JAX's default) sample k equals ``decode`` with rng 'sample' =
+    ``jax.random.split(key, num_samples)[k]``; RBG keys do not promise that under vmap.
     """
     features = model.apply(variables, image, zoom, train=False, method=EgoHMR.encode)
     keys = jax.random.split(key, num_samples)

@@ -318,7 +318,7 @@ def smpl_info(path) -> str:
         f"shape comps:   {model.num_betas}",
         f"pose blend:    {int(model.posedirs.shape[-1])} features",
         f"J_regressor:   {int((reg != 0).sum())} non-zeros ({(reg != 0).sum(axis=1).min()}..{(reg != 0).sum(axis=1).max()} vertices per joint)",
-        f"skin weights:  {nonzero.min()}..{nonzero.max()} joints per vertex ({'sparse' if model.sparse_skinning else 'dense'} skinning)",
+        f"skin weights:  {nonzero.min()}..{nonzero.max()} joints per vertex",
         f"toe vertices:  {'none' if model.toe_vertices is None else np.asarray(model.toe_vertices).tolist()}",
         f"template size: {extent[0]:.3f} x {extent[1]:.3f} x {extent[2]:.3f} m (x, y, z extent)",
     ]

@@ -11,11 +11,13 @@ Linear blend skinning (Loper et al. 2015), in metres:
 Performance notes (measured by ``bin/bench_smpl.py``):
 
 * FK runs by depth level: 8 batched steps for SMPL instead of 23 sequential ones.
-* The per-vertex 4x4 transforms (B, V, 4, 4) are never built. When every vertex is bound
-  to at most ``MAX_SPARSE_INFLUENCES`` joints (the blend weights of a rigged mesh are
-  sparse), skinning gathers the few joint transforms of each vertex: exact, and several
-  times cheaper than the dense ``W @ A``. Dense weights use ``W @ A`` laid out as
-  (B, 12, V) and an elementwise apply.
+* The per-vertex 4x4 transforms (B, V, 4, 4) are never built: skinning computes the
+  (B, 12, V) blend ``A^T W^T`` (3x4 per vertex, laid out so the vertex axis is contiguous)
+  and applies it elementwise in one fused loop. Gathering only the non-zero weights of
+  each vertex (rigged meshes bind a vertex to a few joints) was measured slower than this
+  dense product on CPU, so the weights are used dense.
+* Batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the per-body
+  temporaries in cache.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
 """
 
@@ -41,12 +43,9 @@ __all__ = [
     "rest_joints",
     "shaped_vertices",
     "ROTATION_FORMATS",
-    "MAX_SPARSE_INFLUENCES",
     "BATCH_CHUNK",
 ]
 
-#: Above this many non-zero blend weights per vertex, dense skinning is cheaper.
-MAX_SPARSE_INFLUENCES = 8
 #: Larger batches run as a loop over chunks of this many bodies, so that the per-body
 #: temporaries (about 0.5 MB each in float32) stay in cache; measured faster at 1024.
 BATCH_CHUNK = 128
@@ -78,12 +77,8 @@ class SMPLModel:
       faces: (F, 3) int32 triangle vertex indices.
       J_template: (J, 3) ``J_regressor @ v_template`` (precomputed).
       J_shapedirs: (J, 3, S) ``J_regressor`` applied to ``shapedirs`` (precomputed).
-      skin_indices: (V, K) int32 the joints each vertex is bound to (K = max influences);
-        used only when ``sparse_skinning``.
-      skin_weights: (V, K) the matching weights (0 where a vertex has fewer than K).
       toe_vertices: (2, T) int32 left/right toe vertex sets, or None when unknown.
       parents: static tuple, parent of each joint (-1 for the root).
-      sparse_skinning: static bool, whether forward gathers K influences per vertex.
     """
 
     v_template: Any
@@ -94,11 +89,8 @@ class SMPLModel:
     faces: Any
     J_template: Any
     J_shapedirs: Any
-    skin_indices: Any
-    skin_weights: Any
     toe_vertices: Any
     parents: tuple = SMPL_PARENTS
-    sparse_skinning: bool = False
 
     @property
     def num_vertices(self) -> int:
@@ -133,12 +125,11 @@ class SMPLModel:
             weights=cast(self.weights),
             J_template=cast(self.J_template),
             J_shapedirs=cast(self.J_shapedirs),
-            skin_weights=cast(self.skin_weights),
         )
 
 
-_DATA_FIELDS = [f.name for f in dataclasses.fields(SMPLModel) if f.name not in ("parents", "sparse_skinning")]
-jax.tree_util.register_dataclass(SMPLModel, data_fields=_DATA_FIELDS, meta_fields=["parents", "sparse_skinning"])
+_DATA_FIELDS = [f.name for f in dataclasses.fields(SMPLModel) if f.name != "parents"]
+jax.tree_util.register_dataclass(SMPLModel, data_fields=_DATA_FIELDS, meta_fields=["parents"])
 
 
 class SMPLOutput(NamedTuple):
@@ -326,13 +317,6 @@ def model_from_arrays(
     j_template = reg64 @ v_template.astype(np.float64)
     j_shapedirs = np.einsum("jv,vcs->jcs", reg64, shapedirs.astype(np.float64))
 
-    influences = weights != 0
-    max_influences = max(int(influences.sum(axis=1).max()), 1)
-    sparse = max_influences <= MAX_SPARSE_INFLUENCES
-    order = np.argsort(~influences, axis=1, kind="stable")[:, :max_influences]
-    skin_indices = order.astype(np.int32)
-    skin_weights = np.take_along_axis(weights, order, axis=1)
-
     return SMPLModel(
         v_template=jnp.asarray(v_template),
         shapedirs=jnp.asarray(shapedirs),
@@ -342,11 +326,8 @@ def model_from_arrays(
         faces=jnp.asarray(faces),
         J_template=jnp.asarray(j_template.astype(dtype)),
         J_shapedirs=jnp.asarray(j_shapedirs.astype(dtype)),
-        skin_indices=jnp.asarray(skin_indices),
-        skin_weights=jnp.asarray(skin_weights),
         toe_vertices=None if toe_vertices is None else jnp.asarray(toe_vertices),
         parents=parents,
-        sparse_skinning=bool(sparse),
     )
 
 
@@ -464,16 +445,6 @@ def _skin(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
     offset = world_pos - _matmul3(world_rot, rest_joints[..., None])[..., 0]
     a12 = jnp.concatenate([world_rot, offset[..., None]], axis=-1).reshape(n, num_joints, 12)
     x, y, z = v_posed[..., 0:1], v_posed[..., 1:2], v_posed[..., 2:3]
-    if model.sparse_skinning:
-        idx = model.skin_indices
-        w = _cast(model.skin_weights, dtype)
-        blended = None
-        # A short unrolled sum of gathers fuses into one loop; no (N, V, K, 12) temporary.
-        for k in range(idx.shape[1]):
-            term = jnp.take(a12, idx[:, k], axis=1) * w[None, :, k, None]
-            blended = term if blended is None else blended + term
-        t = blended.reshape(n, -1, 3, 4)
-        return t[..., 0] * x + t[..., 1] * y + t[..., 2] * z + t[..., 3]
     weights = _cast(model.weights, dtype)
     t = jnp.einsum("njk,vj->nkv", a12, weights).reshape(n, 3, 4, -1)
     xs, ys, zs = (jnp.swapaxes(c, -1, -2) for c in (x, y, z))  # (N, 1, V)
@@ -492,7 +463,9 @@ def forward(
 ) -> SMPLOutput:
     """Pose and shape the body.
 
-    Pure; jittable, vmappable and differentiable with respect to every input.
+    Pure; jittable, vmappable and differentiable with respect to every input. Pass the
+    model to ``jax.jit`` as an argument (``jax.jit(smpl.forward)(model, ...)``) rather than
+    closing over it, so that its 20 MB of arrays are not folded into the compiled program.
 
     Args:
       model: an :class:`SMPLModel`.

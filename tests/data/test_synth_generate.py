@@ -104,7 +104,7 @@ def test_same_seed_same_dataset(tiny, tmp_path, model):
 def test_two_worker_processes_give_identical_frames(tiny, tmp_path, model):
     cfg = dataclasses.replace(TINY, frames_val=0, frames_test=0)
     out = tmp_path / "mp"
-    generate(cfg, out, progress=False, workers=2, model=model, contact_sheet=False)
+    generate(cfg, out, progress=False, workers=2, model=model, contact_sheet=False, min_frames_per_worker=0)
     for name in os.listdir(out / "train" / "images"):
         assert (out / "train" / "images" / name).read_bytes() == (tiny / "train" / "images" / name).read_bytes()
 

@@ -68,7 +68,8 @@ def test_backface_culling_and_near_plane():
     assert both.mask.sum() >= render.rasterize(OCAM, v, f).mask.sum()
 
 
-def test_shading_follows_the_light():
+@pytest.mark.parametrize("per_pixel", [False, True])
+def test_shading_follows_the_light(per_pixel):
     v, f = _sphere((0, 0, 1.0), 0.3, subdivisions=4)
     frag = render.rasterize(OCAM, v, f)
     normals = render.VertexNormals(f, len(v))(v)
@@ -76,7 +77,7 @@ def test_shading_follows_the_light():
     colors = np.full((len(v), 3), 0.8)
     bg = np.full((OCAM.height, OCAM.width, 3), 0.1)
     light = render.Light(direction=(1.0, 0.0, 0.0), ambient=0.2, specular=0.0)  # from +x
-    img = render.shade(frag, v, f, colors, normals, light, bg, render.pixel_rays(OCAM))
+    img = render.shade(frag, v, f, colors, normals, light, bg, render.pixel_rays(OCAM), per_pixel=per_pixel)
     uv = OCAM.project(np.array([[0.25, 0, 0.85], [-0.25, 0, 0.85]]))
     lit, dark = (img[int(round(p[1])), int(round(p[0]))].mean() for p in uv)
     assert lit > dark + 0.3

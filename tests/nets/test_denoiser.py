@@ -4,6 +4,12 @@ import numpy as np
 
 from egohmr_jax.nets.denoiser import Denoiser, timestep_embedding
 
+
+def _key(seed):
+    # RBG keys compile much faster than threefry on CPU, which dominates these tiny tests.
+    return jax.random.key(seed, impl="rbg")
+
+
 SMALL = dict(pose_proj=8, feature_proj=16, time_embed=8, time_hidden=8, time_proj=8, num_stages=2, dropout=0.0)
 
 
@@ -16,30 +22,31 @@ def test_timestep_embedding_matches_transformer_sinusoid():
 
 def test_denoiser_shapes_layout_and_time_dependence():
     den = Denoiser(out_dim=12, num_steps=10, **SMALL)
-    z = jax.random.normal(jax.random.key(0), (3, 12))
-    c = jax.random.normal(jax.random.key(1), (3, 20))
-    v = den.init(jax.random.key(2), z, c, 1, train=False)
+    z = jax.random.normal(_key(0), (3, 12))
+    c = jax.random.normal(_key(1), (3, 20))
+    v = jax.jit(lambda k: den.init(k, z, c, 1, train=False))(_key(2))
     p = v["params"]
     assert p["pose_proj"]["kernel"].shape == (12, 8)
     assert p["feature_proj"]["kernel"].shape == (20, 16)
     assert p["time_dense1"]["kernel"].shape == (8, 8)
     assert p["stage0"]["dense1"]["kernel"].shape == (32, 32)
     assert p["output"]["kernel"].shape == (32, 12)
-    out1 = den.apply(v, z, c, 1, train=False)
-    out5 = den.apply(v, z, c, 5, train=False)
+    apply = jax.jit(lambda v, z, c, t: den.apply(v, z, c, t, train=False))
+    out1 = apply(v, z, c, 1)
+    out5 = apply(v, z, c, 5)
     assert out1.shape == (3, 12)
     assert float(jnp.max(jnp.abs(out1 - out5))) > 1e-4
     # Per-example steps equal the scalar step example by example.
-    mixed = den.apply(v, z, c, jnp.array([1, 5, 1]), train=False)
+    mixed = apply(v, z, c, jnp.array([1, 5, 1]))
     np.testing.assert_allclose(mixed[1], out5[1], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(mixed[0], out1[0], rtol=1e-5, atol=1e-6)
     # The condition matters.
-    assert float(jnp.max(jnp.abs(den.apply(v, z, c + 1.0, 1, train=False) - out1))) > 1e-4
+    assert float(jnp.max(jnp.abs(apply(v, z, c + 1.0, 1) - out1))) > 1e-4
 
 
 def test_kaiming_normal_init_scale():
     den = Denoiser(out_dim=6, pose_proj=256, feature_proj=512, time_embed=8, time_hidden=8, time_proj=256, num_stages=1)
-    v = den.init(jax.random.key(0), jnp.zeros((1, 6)), jnp.zeros((1, 64)), 1, train=False)
+    v = jax.jit(lambda k: den.init(k, jnp.zeros((1, 6)), jnp.zeros((1, 64)), 1, train=False))(_key(0))
     k = np.asarray(v["params"]["stage0"]["dense1"]["kernel"])  # fan_in 1024
     np.testing.assert_allclose(k.std(), np.sqrt(2 / 1024), rtol=0.05)
     # Untruncated normal, as torch's kaiming_normal_: values beyond 2 std occur.
@@ -48,10 +55,9 @@ def test_kaiming_normal_init_scale():
 
 def test_learned_time_table_option():
     den = Denoiser(out_dim=6, num_steps=4, learned_time_table=True, **SMALL)
-    v = den.init(jax.random.key(0), jnp.zeros((2, 6)), jnp.zeros((2, 5)), 1, train=False)
+    v = jax.jit(lambda k: den.init(k, jnp.zeros((2, 6)), jnp.zeros((2, 5)), 1, train=False))(_key(0))
     table = v["params"]["time_table"]
     np.testing.assert_allclose(table, timestep_embedding(jnp.arange(1, 5), 8), rtol=1e-6)
-    g = jax.grad(lambda p: jnp.sum(den.apply({"params": p}, jnp.ones((2, 6)), jnp.ones((2, 5)), 3, train=False)))(
-        v["params"]
-    )
+    loss = lambda p: jnp.sum(den.apply({"params": p}, jnp.ones((2, 6)), jnp.ones((2, 5)), 3, train=False))  # noqa: E731
+    g = jax.jit(jax.grad(loss))(v["params"])
     assert float(jnp.abs(g["time_table"][2]).sum()) > 0 and float(jnp.abs(g["time_table"][0]).sum()) == 0

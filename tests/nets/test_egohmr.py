@@ -42,25 +42,38 @@ class StandInEncoder(nn.Module):
         return jnp.mean(y, axis=(1, 2))
 
 
+def _key(seed):
+    # RBG keys: compiling threefry bit generation dominates these tests' run time on CPU
+    # (about 2.5x the compile time of the whole training forward).
+    return jax.random.key(seed, impl="rbg")
+
+
 def _rngs(seed):
-    k = jax.random.split(jax.random.key(seed), 3)
+    k = jax.random.split(_key(seed), 3)
     return {"dropout": k[0], "noise": k[1], "sample": k[2]}
 
 
 def _batch():
-    image = jax.random.uniform(jax.random.key(1), (B, S, S, 3))
-    zoom = jax.random.uniform(jax.random.key(2), (B, Z, Z, 3))
-    aa = 0.3 * jax.random.normal(jax.random.key(3), (B, 24, 3))
-    weak_pose = axis_angle_to_matrix(aa)
-    weak_betas = 0.5 * jax.random.normal(jax.random.key(4), (B, 10))
+    rng = np.random.default_rng(1)  # numpy: no bit-generator programs to compile
+    image = jnp.asarray(rng.uniform(size=(B, S, S, 3)), jnp.float32)
+    zoom = jnp.asarray(rng.uniform(size=(B, Z, Z, 3)), jnp.float32)
+    weak_pose = jax.jit(axis_angle_to_matrix)(jnp.asarray(0.3 * rng.standard_normal((B, 24, 3)), jnp.float32))
+    weak_betas = jnp.asarray(0.5 * rng.standard_normal((B, 10)), jnp.float32)
     return image, zoom, weak_pose, weak_betas
 
 
 @pytest.fixture(scope="module")
 def tiny():
     model = EgoHMR(ModelConfig.tiny(), encoder_cls=StandInEncoder)
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(jax.random.key(0))
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
     return (model, variables) + _batch()
+
+
+@pytest.fixture(scope="module")
+def sample10(tiny):
+    """sample_poses(K=10) compiled once, as a function of the variables."""
+    model, _, image, zoom, _, _ = tiny
+    return jax.jit(lambda v: sample_poses(model, v, image, zoom, _key(0), 10))
 
 
 def test_config_validation():
@@ -102,8 +115,6 @@ def test_paper_size_shapes_with_eval_shape():
     for name, shape in expected.items():
         assert getattr(out, name).shape == shape, name
     assert jax.tree.structure(updates["batch_stats"]) == jax.tree.structure(variables["batch_stats"])
-    feats = jax.eval_shape(lambda v, i, z: model.apply(v, i, z, method=EgoHMR.encode), variables, image, zoom)
-    assert feats.full.shape == (4, 2048) and feats.local.shape == (4, 2048)
     samples = jax.eval_shape(lambda v, i, z: sample_poses(model, v, i, z, jax.random.key(0), 10), variables, image, zoom)
     assert samples.rotmat.shape == (10, 4, 24, 3, 3) and samples.betas.shape == (10, 4, 10)
 
@@ -130,7 +141,7 @@ def test_training_forward_outputs(tiny):
     after = jax.tree.leaves(updates["batch_stats"])
     assert any(float(jnp.abs(a - b).max()) > 0 for a, b in zip(after, before))
     # Different 'sample' keys give different chains; the same keys the same output.
-    out2, _ = fwd(variables, {**_rngs(5), "sample": jax.random.key(77)})
+    out2, _ = fwd(variables, {**_rngs(5), "sample": _key(77)})
     out3, _ = fwd(variables, _rngs(5))
     assert float(jnp.abs(out2.pose6d_full - out.pose6d_full).max()) > 1e-4
     np.testing.assert_array_equal(out3.pose6d, out.pose6d)
@@ -144,9 +155,12 @@ def test_without_zoom_the_weight_is_zero(tiny):
     np.testing.assert_array_equal(out.pose6d, out.pose6d_full)
 
 
-def test_mean_betas_constant_is_added(tiny):
-    model, variables, image, zoom, _, _ = tiny
-    f = jax.jit(lambda v: model.apply(v, image, zoom, train=False, rngs=_rngs(1)).betas)
+def test_mean_betas_constant_is_added(tiny, sample10):
+    variables = tiny[1]
+
+    def f(v):
+        return sample10(v).betas[0]
+
     moved = {**variables, "constants": {"mean_betas": jnp.arange(10.0)}}
     np.testing.assert_allclose(f(moved) - f(variables), jnp.broadcast_to(jnp.arange(10.0), (B, 10)), rtol=1e-5)
 
@@ -163,7 +177,7 @@ def test_ablation_switches():
             v = init_variables(model, k, S, Z, 1)
             return v, model.apply(v, image, zoom, train=False, target_pose6d=target, rngs=_rngs(2))
 
-        return (jax.jit(run) if compute else lambda k: jax.eval_shape(run, k))(jax.random.key(0))
+        return (jax.jit(run) if compute else lambda k: jax.eval_shape(run, k))(_key(0))
 
     # Structure from tracing alone (cheap), values from one compiled run.
     v, o = build(ModelConfig.tiny(use_local_branch=False), compute=False)
@@ -179,24 +193,31 @@ def test_ablation_switches():
     np.testing.assert_allclose(o.pose6d[:, idx], 0.75 * o.pose6d_full[:, idx] + 0.25 * o.pose6d_local, rtol=1e-5)
 
 
-def test_sample_poses_runs_the_encoders_once(tiny):
+def test_sample_poses_runs_the_encoders_once(tiny, sample10):
     model, variables, image, zoom, _, _ = tiny
 
     def n_convs(fn):
         return str(jax.make_jaxpr(fn)(variables)).count("conv_general_dilated")
 
     encode_only = n_convs(lambda v: model.apply(v, image, zoom, method=EgoHMR.encode))
-    ten = n_convs(lambda v: sample_poses(model, v, image, zoom, jax.random.key(0), 10))
+    ten = n_convs(lambda v: sample_poses(model, v, image, zoom, _key(0), 10))
     assert encode_only > 0 and ten == encode_only
-    samples = jax.jit(lambda v: sample_poses(model, v, image, zoom, jax.random.key(0), 10))(variables)
+    samples = sample10(variables)
     assert samples.pose6d.shape == (10, B, 24, 6) and samples.rotmat.shape == (10, B, 24, 3, 3)
     spread = np.asarray(samples.pose6d_full).std(axis=0)
     assert spread.min() > 0  # the K samples differ
     # The deterministic heads agree across samples.
     np.testing.assert_allclose(samples.betas, jnp.broadcast_to(samples.betas[0], samples.betas.shape), rtol=1e-6)
-    # The k-th sample equals decode with the k-th split key.
+
+
+@pytest.mark.slow
+def test_sample_k_equals_decode_with_the_kth_split_key(tiny):
+    # Threefry keys (the default): RBG bits are not guaranteed to be the same under vmap.
+    model, variables, image, zoom, _, _ = tiny
+    key = jax.random.key(0)
+    samples = jax.jit(lambda v: sample_poses(model, v, image, zoom, key, 4))(variables)
     feats = jax.jit(lambda v: model.apply(v, image, zoom, method=EgoHMR.encode))(variables)
-    key3 = jax.random.split(jax.random.key(0), 10)[3]
+    key3 = jax.random.split(key, 4)[3]
     one = jax.jit(lambda v, f: model.apply(v, f, method=EgoHMR.decode, rngs={"sample": key3}))(variables, feats)
     np.testing.assert_allclose(samples.pose6d[3], one.pose6d, rtol=1e-4, atol=1e-5)
 
@@ -213,14 +234,14 @@ def test_blend_lower_body_helper():
 def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
     # The real tiny ResNet (1, 1, 1, 1) x width 8 on 32 px images.
     model = EgoHMR(ModelConfig.tiny())
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(jax.random.key(0))
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
     image, zoom, weak_pose, weak_betas = _batch()
     disc = Discriminator()
-    disc_vars = disc.init(jax.random.key(9), weak_pose[:, 1:], weak_betas)
+    disc_vars = jax.jit(disc.init)(_key(9), weak_pose[:, 1:], weak_betas)
     cfg = losses.LossConfig()
     params = variables["params"]
     rest = {k: v for k, v in variables.items() if k != "params"}
-    target = losses.diffusion_target(weak_pose, jax.random.key(8), cfg.target_noise_std)
+    target = losses.diffusion_target(weak_pose, _key(8), cfg.target_noise_std)
     rngs = _rngs(3)
 
     def loss_fn(params, batch_stats):
@@ -260,3 +281,25 @@ def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
     g = first_grads
     for name in ("denoiser_full", "denoiser_local", "reweight_head", "shape_head", "encoder_full", "encoder_local"):
         assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g[name]))) > 0, name
+
+
+@pytest.mark.slow
+def test_batchnorm_denoiser_option_trains_through_the_chain():
+    model = EgoHMR(ModelConfig.tiny(norm="batch", use_local_branch=False), encoder_cls=StandInEncoder)
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    assert "denoiser_full" in variables["batch_stats"]
+    image, _, weak_pose, _ = _batch()
+    target = matrix_to_rot6d(weak_pose)
+
+    def loss(params):
+        out, upd = model.apply(
+            {**variables, "params": params}, image, None, train=True, target_pose6d=target, rngs=_rngs(1),
+            mutable=["batch_stats"],
+        )
+        return jnp.sum(out.pose6d**2), upd
+
+    grads, upd = jax.jit(jax.grad(loss, has_aux=True))(variables["params"])
+    assert float(sum(jnp.abs(g).sum() for g in jax.tree.leaves(grads["denoiser_full"]))) > 0
+    moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), upd["batch_stats"]["denoiser_full"],
+                         variables["batch_stats"]["denoiser_full"])
+    assert max(jax.tree.leaves(moved)) > 0

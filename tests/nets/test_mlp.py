@@ -6,10 +6,15 @@ import pytest
 from egohmr_jax.nets.mlp import Norm, ResidualBlock, ResidualMLP
 
 
+def _key(seed):
+    # RBG keys compile much faster than threefry on CPU, which dominates these tiny tests.
+    return jax.random.key(seed, impl="rbg")
+
+
 def test_residual_block_is_identity_plus_branch_and_keeps_width():
     block = ResidualBlock(norm="group", num_groups=4, dropout=0.0)
-    x = jax.random.normal(jax.random.key(0), (3, 16))
-    v = block.init(jax.random.key(1), x, train=False)
+    x = jax.random.normal(_key(0), (3, 16))
+    v = block.init(_key(1), x, train=False)
     y = block.apply(v, x, train=False)
     assert y.shape == x.shape
     # Zeroing the second Dense and its norm's affine makes the branch vanish: y == x.
@@ -23,8 +28,8 @@ def test_residual_block_is_identity_plus_branch_and_keeps_width():
 
 def test_group_norm_handles_leading_axes_per_example():
     norm = Norm("group", num_groups=2)
-    x = jax.random.normal(jax.random.key(0), (2, 3, 8)) * 5 + 3
-    v = norm.init(jax.random.key(1), x, train=False)
+    x = jax.random.normal(_key(0), (2, 3, 8)) * 5 + 3
+    v = norm.init(_key(1), x, train=False)
     y = norm.apply(v, x, train=False)
     # Each example and group has zero mean and unit variance on its own.
     groups = np.asarray(y).reshape(2, 3, 2, 4)
@@ -37,21 +42,21 @@ def test_group_norm_handles_leading_axes_per_example():
 
 def test_dropout_only_in_training_and_batchnorm_option():
     block = ResidualBlock(norm="batch", dropout=0.5)
-    x = jax.random.normal(jax.random.key(0), (8, 16))
-    v = block.init(jax.random.key(1), x, train=False)
+    x = jax.random.normal(_key(0), (8, 16))
+    v = block.init(_key(1), x, train=False)
     assert "batch_stats" in v
     eval_a = block.apply(v, x, train=False)
     eval_b = block.apply(v, x, train=False)
     np.testing.assert_array_equal(eval_a, eval_b)
-    train_a, upd = block.apply(v, x, train=True, rngs={"dropout": jax.random.key(2)}, mutable=["batch_stats"])
-    train_b, _ = block.apply(v, x, train=True, rngs={"dropout": jax.random.key(3)}, mutable=["batch_stats"])
+    train_a, upd = block.apply(v, x, train=True, rngs={"dropout": _key(2)}, mutable=["batch_stats"])
+    train_b, _ = block.apply(v, x, train=True, rngs={"dropout": _key(3)}, mutable=["batch_stats"])
     assert float(jnp.max(jnp.abs(train_a - train_b))) > 1e-3
     assert not np.allclose(upd["batch_stats"]["norm1"]["BatchNorm_0"]["mean"], 0.0)
 
 
 def test_group_norm_width_error_and_residual_mlp_shape():
     with pytest.raises(ValueError, match="divisible"):
-        ResidualBlock(num_groups=8).init(jax.random.key(0), jnp.zeros((1, 12)), train=False)
+        ResidualBlock(num_groups=8).init(_key(0), jnp.zeros((1, 12)), train=False)
     mlp = ResidualMLP(out_dim=5, width=16, num_stages=2)
-    v = mlp.init(jax.random.key(0), jnp.zeros((2, 7)), train=False)
+    v = mlp.init(_key(0), jnp.zeros((2, 7)), train=False)
     assert mlp.apply(v, jnp.ones((2, 7)), train=False).shape == (2, 5)

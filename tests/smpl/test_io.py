@@ -212,7 +212,7 @@ def test_smpl_info_summarises(tmp_path):
     text = smpl.smpl_info(path)
     assert f"vertices:      {NUM_VERTICES}" in text
     assert "joints:        24 (SMPL skeleton, 9 tree levels)" in text
-    assert "sparse skinning" in text
+    assert "joints per vertex" in text and "template size" in text
 
 
 def test_model_to_arrays_matches_official_keys():

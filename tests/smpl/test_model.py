@@ -1,7 +1,5 @@
 """Tests for egohmr_jax/smpl/model.py (on small random models in the official layout)."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,14 +64,11 @@ def test_model_is_a_pytree_with_static_topology(model):
     leaves, treedef = jax.tree_util.tree_flatten(model)
     assert all(isinstance(x, jax.Array) for x in leaves)
     rebuilt = jax.tree_util.tree_unflatten(treedef, leaves)
-    assert rebuilt.parents == model.parents and rebuilt.sparse_skinning == model.sparse_skinning
+    assert rebuilt.parents == model.parents
+    # parents is static: two models differing only in arrays share one compiled forward.
+    assert treedef == jax.tree_util.tree_structure(model_from_arrays(_arrays(seed=5)))
     assert model.num_joints == 24 and model.num_vertices == NUM_VERTICES and model.num_betas == 10
     assert len(model.levels) == 9
-
-
-def test_sparse_weights_select_sparse_skinning():
-    assert model_from_arrays(_arrays(max_influences=4)).sparse_skinning
-    assert not model_from_arrays(_arrays(max_influences=None)).sparse_skinning
 
 
 def test_zero_pose_and_betas_give_template_and_rest_joints(model, arrays):
@@ -113,15 +108,19 @@ def test_matches_independent_naive_lbs(max_influences):
             np.testing.assert_allclose(np.asarray(out.joint_transforms[i, :, :3, 3]), joints, atol=1e-10)
 
 
-def test_sparse_and_dense_skinning_agree():
-    m = model_from_arrays(_arrays(max_influences=4))
-    dense = dataclasses.replace(m, sparse_skinning=False)
+def test_chunked_large_batch_equals_unchunked(model, monkeypatch):
+    from egohmr_jax.smpl import model as model_module
+
     rng = np.random.default_rng(3)
-    body, root, _ = _random_pose(rng, (2,))
-    betas = rng.normal(size=(2, 10)).astype(np.float32)
-    a = forward(m, betas, body, root)
-    b = forward(dense, betas, body, root)
-    np.testing.assert_allclose(np.asarray(a.vertices), np.asarray(b.vertices), atol=1e-5)
+    body, root, _ = _random_pose(rng, (5,))
+    betas = rng.normal(size=(5, 10)).astype(np.float32)
+    transl = rng.normal(size=(5, 3)).astype(np.float32)
+    whole = jax.jit(lambda *a: smpl.forward(model, *a))(betas, body, root, transl)
+    monkeypatch.setattr(model_module, "BATCH_CHUNK", 2)  # 5 bodies: 3 chunks, 1 padded row
+    chunked = jax.jit(lambda *a: smpl.forward(model, *a))(betas, body, root, transl)
+    for a, b in zip(whole, chunked):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
 
 
 def test_global_orient_rotates_rigidly_about_the_root(model):
@@ -219,11 +218,12 @@ def test_gradients_match_finite_differences(arrays):
             out = smpl.forward(m64, betas, pose_aa[1:], pose_aa[0], rotation="axis_angle")
             return jnp.sum(out.vertices * weights) + jnp.sum(out.joints**2)
 
-        value_and_grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
-        loss_jit = jax.jit(loss)
+        # One compiled function serves both the gradient and the finite differences.
+        value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+        loss_jit = lambda b, p: value_and_grad(b, p)[0]  # noqa: E731
         # Include the identity pose: the axis-angle gradient must be finite there.
         for pose in (aa, np.zeros_like(aa)):
-            g_betas, g_pose = (np.asarray(g) for g in value_and_grad(betas0, pose))
+            g_betas, g_pose = (np.asarray(g) for g in value_and_grad(betas0, pose)[1])
             assert np.all(np.isfinite(g_betas)) and np.all(np.isfinite(g_pose))
             eps = 1e-6
             for i in (0, 3, 9):

@@ -29,6 +29,7 @@ def model_file(request, tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batch", [1, 64])
 def test_vertices_and_joints_match_smplx(model_file, batch):
     reference = smplx.SMPL(model_path=str(model_file), num_betas=10)
@@ -40,8 +41,8 @@ def test_vertices_and_joints_match_smplx(model_file, batch):
     with torch.no_grad():
         ref = reference(
             betas=torch.from_numpy(betas),
-            body_pose=torch.from_numpy(pose[:, 1:].reshape(batch, -1)),
-            global_orient=torch.from_numpy(pose[:, 0]),
+            body_pose=torch.from_numpy(pose[:, 1:].reshape(batch, -1).copy()),
+            global_orient=torch.from_numpy(pose[:, 0].copy()),
             transl=torch.from_numpy(transl),
         )
     ref_vertices = ref.vertices.numpy()
@@ -53,12 +54,12 @@ def test_vertices_and_joints_match_smplx(model_file, batch):
     np.testing.assert_allclose(np.asarray(out.joints), ref_joints, atol=1e-5, rtol=0)
 
     # The rotation-matrix interface against smplx's pose2rot=False.
-    mats = np.asarray(jax.jit(smpl.rotations.axis_angle_to_matrix)(pose))
+    mats = np.array(jax.jit(smpl.rotations.axis_angle_to_matrix)(pose))
     with torch.no_grad():
         ref_m = reference(
             betas=torch.from_numpy(betas),
-            body_pose=torch.from_numpy(mats[:, 1:]),
-            global_orient=torch.from_numpy(mats[:, :1]),
+            body_pose=torch.from_numpy(mats[:, 1:].copy()),
+            global_orient=torch.from_numpy(mats[:, :1].copy()),
             transl=torch.from_numpy(transl),
             pose2rot=False,
         )

@@ -520,13 +520,25 @@ def _start_pool(workers, initargs):
                 os.environ[k] = v
 
 
-def generate(cfg: SynthConfig, out_dir, progress: bool = True, workers: int = 2, model=None, contact_sheet: bool = True) -> dict:
+def generate(
+    cfg: SynthConfig,
+    out_dir,
+    progress: bool = True,
+    workers: int = 2,
+    model=None,
+    contact_sheet: bool = True,
+    min_frames_per_worker: int = 24,
+) -> dict:
     """Write the benchmark to ``out_dir`` (see the module docstring); returns meta.json's dict.
 
     Args:
       cfg: the configuration.
-      workers: render processes (0 or 1 renders in this process).
+      workers: render processes (0 or 1 renders in this process). The output does not depend
+        on it.
       model: the SMPL model to pose (default ``smpl.load_default()``, the procedural body).
+      contact_sheet: also write out_dir/contact_sheet.png.
+      min_frames_per_worker: sets with fewer frames than this per worker render in this
+        process, since starting worker processes would cost more than they save.
     """
     from tqdm.auto import tqdm
 
@@ -537,6 +549,9 @@ def generate(cfg: SynthConfig, out_dir, progress: bool = True, workers: int = 2,
     regions = _regions(model)
     timings, sizes = {}, {}
     pool = None
+    total = sum(cfg.frames(split) for split in SPLITS)
+    if total < min_frames_per_worker * workers:
+        workers = 1
     try:
         for split in SPLITS:
             if cfg.frames(split) == 0:
@@ -618,7 +633,15 @@ def write_contact_sheet(root, path, per_split: int = 8, tile: int = 256) -> str:
             continue
         lab = np.load(lp)
         n = len(lab["action"])
-        pick = np.linspace(0, n - 1, min(per_split, n)).round().astype(int)
+        # One frame from each of evenly spaced sequences: the sheet shows variety, not one clip.
+        seq = lab["sequence"]
+        starts = np.flatnonzero(np.r_[True, seq[1:] != seq[:-1]])
+        ends = np.r_[starts[1:], n]
+        chosen = np.linspace(0, len(starts) - 1, min(per_split, len(starts))).round().astype(int)
+        pick = [(starts[c] + ends[c] - 1) // 2 for c in chosen]
+        if len(pick) < per_split:  # fewer sequences than tiles: fill with other frames
+            rest = [i for i in np.linspace(0, n - 1, per_split).round().astype(int) if i not in pick]
+            pick = sorted(pick + rest[: per_split - len(pick)])
         tiles = []
         for i in pick:
             img = cv2.cvtColor(cv2.imread(os.path.join(root, split, "images", f"{i:06d}.jpg")), cv2.COLOR_BGR2RGB)

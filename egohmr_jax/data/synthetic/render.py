@@ -177,6 +177,7 @@ def shade(
     light: Light,
     background: np.ndarray,
     rays: np.ndarray,
+    per_pixel: bool = False,
 ) -> np.ndarray:
     """Blinn-Phong shading of the visible surface over ``background``.
 
@@ -185,6 +186,8 @@ def shade(
       vertices, normals: (V, 3) camera frame; vertex_colors (V, 3) in [0, 1].
       background: (H, W, 3) float in [0, 1].
       rays: (H, W, 3) unit pixel rays (the view direction).
+      per_pixel: light every pixel (Phong) instead of every vertex (Gouraud, the default:
+        about 3x cheaper and indistinguishable on a body whose triangles span a few pixels).
     Returns (H, W, 3) float image in [0, 1].
     """
     out = background.copy()
@@ -194,11 +197,21 @@ def shade(
     fidx = frag.face[m]
     bary = frag.bary[m].astype(np.float64)
     tri = faces[fidx]  # (P, 3)
+    if not per_pixel:
+        view = -vertices / np.maximum(np.linalg.norm(vertices, axis=-1, keepdims=True), 1e-12)
+        rgb_v = _lit(normals, view, vertex_colors, light)
+        out[m] = np.clip(np.einsum("pk,pkc->pc", bary, rgb_v[tri]), 0, 1)
+        return out
     n = (normals[tri] * bary[..., None]).sum(1)
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     col = (vertex_colors[tri] * bary[..., None]).sum(1)
-    view = -rays[m]
-    # Interpolated normals of a silhouette triangle can face away; flip to the viewer.
+    out[m] = np.clip(_lit(n, -rays[m], col, light), 0, 1)
+    return out
+
+
+def _lit(n, view, col, light: Light):
+    """Blinn-Phong colour (N, 3) for normals n, unit view directions and base colours."""
+    # A normal facing away from the viewer belongs to a silhouette: light it from the front.
     n = np.where((n * view).sum(-1, keepdims=True) < 0, -n, n)
     ldir = np.asarray(light.direction, dtype=np.float64)
     diffuse = np.clip(n @ ldir, 0, None)[:, None]
@@ -206,9 +219,7 @@ def shade(
     half /= np.maximum(np.linalg.norm(half, axis=-1, keepdims=True), 1e-12)
     spec = np.clip((n * half).sum(-1), 0, None) ** light.shininess * light.specular
     lc = np.asarray(light.color)
-    rgb = col * (light.ambient + (1 - light.ambient) * diffuse * lc) + spec[:, None] * lc
-    out[m] = np.clip(rgb, 0, 1)
-    return out
+    return col * (light.ambient + (1 - light.ambient) * diffuse * lc) + spec[:, None] * lc
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,206 @@
+#!/usr/bin/env python
+"""Benchmark evaluation: images/s at K = 1 and K = 10 samples, and single-frame predict latency.
+
+Evaluation = ``sample_poses`` (encoders once per image, the reverse chains vmapped over K keys)
+followed by the SMPL joints of every sample, jitted as in ``egohmr_jax.evaluate``. The point is
+the K = 10 / K = 1 cost ratio at batch 8 (target: at most 1.2x) and the latency of
+``export.Predictor.predict`` on one raw frame with K = 10 (preprocessing, network, SMPL mesh;
+target: at most 1.5x the bare ResNet-50 forward at 384). The PyTorch peer of bench_train.py
+runs the same network (no SMPL) for comparison. Random weights: speed does not depend on them.
+
+    python bin/bench_eval.py                        # paper size
+    python bin/bench_eval.py --size tiny --steps 2 --no-write
+    python bin/bench_eval.py --xla-xnnpack
+
+Writes the "## Evaluation" section of docs/benchmarks.md (``--no-write``: print only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _benchlib as bl  # noqa: E402
+
+SECTION = "Evaluation"
+FRAME_SHAPE = (1024, 1280, 3)  # EgoPW's raw fisheye frame (height, width)
+
+
+def worker_jax(args) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from bench_train import load_cfg, random_batch
+    from egohmr_jax.data.transforms import preprocess_frame
+    from egohmr_jax.evaluate import body_joints15
+    from egohmr_jax.export import Predictor
+    from egohmr_jax.nets.egohmr import EgoHMR, init_variables, sample_poses
+    from egohmr_jax.nets.resnet import ResNet
+    from egohmr_jax.train import load_body
+
+    cfg = load_cfg(args.size)
+    model = EgoHMR(cfg.model)
+    variables = init_variables(model, jax.random.key(0), cfg.data.image_size, cfg.data.zoom_size)
+    body = load_body(cfg)
+    b = random_batch(cfg, args.batch)
+    image, zoom = jnp.asarray(b["image"]), jnp.asarray(b["zoom"])
+    key = jax.random.key(1)
+    out = {}
+
+    def timed(name, fn, *fn_args):
+        jitted = jax.jit(fn)
+        out[name] = bl.time_calls(lambda: jax.block_until_ready(jitted(*fn_args)), args.steps, args.warmup)
+        print(f"  jax {name}: {out[name]['median'] * 1e3:.0f} ms", file=sys.stderr, flush=True)
+
+    def evaluate(k):
+        def fn(v, img, zm, key):
+            s = sample_poses(model, v, img, zm, key, k)
+            return body_joints15(body, s.rotmat, s.betas)
+        return fn
+
+    timed("encode", lambda v, img, zm: model.apply(v, img, zm, train=False, method=EgoHMR.encode), variables, image, zoom)
+    for k in args.samples:
+        timed(f"eval_k{k}", evaluate(k), variables, image, zoom, key)
+
+    encoder = ResNet(stage_sizes=cfg.model.encoder_stage_sizes, width=cfg.model.encoder_width)
+    one = jnp.asarray(b["image"][:1])
+    enc_vars = encoder.init(jax.random.key(2), one, train=False)
+    timed("resnet_b1", lambda v, x: encoder.apply(v, x, train=False), enc_vars, one)
+
+    k_pred = args.predict_samples
+    timed(f"net_b1_k{k_pred}", lambda v, img, zm, key: sample_poses(model, v, img, zm, key, k_pred).rotmat,
+          variables, one, jnp.asarray(b["zoom"][:1]), key)
+
+    predictor = Predictor(cfg, model, variables, num_samples=args.predict_samples, body=body, anchor=np.zeros(3))
+    frame = np.random.default_rng(0).integers(0, 256, FRAME_SHAPE, dtype=np.uint8)
+    out["predict"] = bl.time_calls(lambda: predictor.predict(frame), args.steps, args.warmup)
+    data = cfg.data
+    out["preprocess"] = bl.time_calls(
+        lambda: preprocess_frame(frame, image_size=data.image_size, zoom_size=data.zoom_size,
+                                 zoom_fraction=data.zoom_fraction, normalize=data.normalize), args.steps, args.warmup)
+    return out
+
+
+def worker_torch(args) -> dict:
+    import torch
+
+    from bench_train import load_cfg, random_batch, torch_peer
+
+    cfg = load_cfg(args.size)
+    torch.manual_seed(0)
+    model = torch_peer(cfg)[0].eval()
+    b = random_batch(cfg, args.batch)
+    image = torch.from_numpy(b["image"]).permute(0, 3, 1, 2).contiguous()
+    zoom = torch.from_numpy(b["zoom"]).permute(0, 3, 1, 2).contiguous()
+    lower = torch.tensor((0, 1, 4, 7, 10, 2, 5, 8, 11))
+
+    def evaluate(k):
+        full, local = model.encoder_full(image), model.encoder_local(zoom)
+        fk, lk = full.repeat(k, 1), local.repeat(k, 1)  # (K * B, F): the K samples share the encoders
+        pose = model.chain(model.denoiser_full, fk, 144).reshape(-1, 24, 6)
+        pose_local = model.chain(model.denoiser_local, lk, 54).reshape(-1, 9, 6)
+        w = torch.sigmoid(model.reweight(lk))[..., None]
+        pose[:, lower] = (1 - w) * pose[:, lower] + w * pose_local
+        return pose, model.shape(full)
+
+    out = {}
+    with torch.no_grad():
+        out["encode"] = bl.time_calls(lambda: (model.encoder_full(image), model.encoder_local(zoom)), args.steps, args.warmup)
+        for k in args.samples:
+            out[f"eval_k{k}"] = bl.time_calls(lambda: evaluate(k), args.steps, args.warmup)
+        one = image[:1]
+        out["resnet_b1"] = bl.time_calls(lambda: model.encoder_full(one), args.steps, args.warmup)
+    return out
+
+
+def report(res: dict, args, load_start: float, load_end: float) -> str:
+    j, t = res["jax"], res["torch"]
+    B = args.batch
+    rows = []
+    for k in args.samples:
+        name = f"eval_k{k}"
+        rows.append([f"evaluate, K = {k}, batch {B} (img/s)", bl.fmt(B / j[name]["median"]), bl.fmt(B / t[name]["median"]),
+                     f"{t[name]['median'] / j[name]['median']:.2f}x"])
+    rows.append([f"encoders only, batch {B} (img/s)", bl.fmt(B / j["encode"]["median"]), bl.fmt(B / t["encode"]["median"]),
+                 f"{t['encode']['median'] / j['encode']['median']:.2f}x"])
+    rows.append([f"bare ResNet forward at {args.image_size} px, batch 1 (ms)", bl.fmt(1e3 * j["resnet_b1"]["median"], 0),
+                 bl.fmt(1e3 * t["resnet_b1"]["median"], 0), f"{t['resnet_b1']['median'] / j['resnet_b1']['median']:.2f}x"])
+    rows.append([f"`Predictor.predict`, one {FRAME_SHAPE[1]}x{FRAME_SHAPE[0]} frame, K = {args.predict_samples} (ms)",
+                 bl.fmt(1e3 * j["predict"]["median"], 0), "", ""])
+    k_pred = args.predict_samples
+    if f"net_b1_k{k_pred}" in j:
+        rows.append([f"  of which: network only (`sample_poses`, batch 1, K = {k_pred}) (ms)",
+                     bl.fmt(1e3 * j[f"net_b1_k{k_pred}"]["median"], 0), "", ""])
+        rows.append(["  of which: `preprocess_frame` (numpy / OpenCV) (ms)", bl.fmt(1e3 * j["preprocess"]["median"], 0), "", ""])
+    k_lo, k_hi = min(args.samples), max(args.samples)
+    ratio_j = j[f"eval_k{k_hi}"]["median"] / j[f"eval_k{k_lo}"]["median"]
+    ratio_t = t[f"eval_k{k_hi}"]["median"] / t[f"eval_k{k_lo}"]["median"]
+    latency = j["predict"]["median"] / j["resnet_b1"]["median"]
+    lines = [
+        "`bin/bench_eval.py`: evaluation = `sample_poses` (encoders once per image, reverse chains",
+        "vmapped over K) + SMPL joints of every sample, jitted as in `egohmr_jax.evaluate`; the PyTorch",
+        "peer (bench_train.py's network, no SMPL) runs the same encoders once and the chains on K x B rows.",
+        f"Size {args.size} ({args.image_size} / {args.zoom_size} px), float32, random weights, median of {args.steps} runs",
+        f"after {args.warmup} warm-up.",
+        "",
+        bl.machine_line(load_start, load_end),
+        "",
+        *bl.table(["measure", "JAX", "PyTorch", "JAX speed / PyTorch"], rows),
+        "",
+        f"- Cost of K = {k_hi} over K = {k_lo} per image at batch {B}: JAX **{ratio_j:.2f}x** (target at most 1.2x),"
+        f" PyTorch {ratio_t:.2f}x.",
+        f"- Single-frame predict latency (K = {args.predict_samples}, incl. preprocessing and the SMPL mesh) over the bare"
+        f" ResNet forward at batch 1: JAX **{latency:.2f}x** (target at most 1.5x).",
+        "",
+        f"Command: `{bl.command_line()}`",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", choices=("paper", "tiny"), default="paper")
+    parser.add_argument("--steps", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--samples", type=int, nargs="+", default=[1, 10], help="values of K (default 1 10)")
+    parser.add_argument("--predict-samples", type=int, default=10)
+    parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
+    parser.add_argument("--section", default=SECTION)
+    parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--worker", choices=("jax", "torch"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.xla_xnnpack:
+        bl.set_xla_flags(bl.XNNPACK_FLAG)
+    if args.worker:
+        bl.emit_result((worker_jax if args.worker == "jax" else worker_torch)(args))
+        return 0
+
+    load_start = bl.load_average()
+    argv_common = ["--size", args.size, "--steps", str(args.steps), "--warmup", str(args.warmup),
+                   "--batch", str(args.batch), "--predict-samples", str(args.predict_samples),
+                   "--samples", *map(str, args.samples)]
+    res = {}
+    for name in ("jax", "torch"):
+        t0 = time.perf_counter()
+        res[name] = bl.run_worker(__file__, name, argv_common + (["--xla-xnnpack"] if args.xla_xnnpack else []))
+        print(f"{name}: " + ", ".join(f"{k} {v['median'] * 1e3:.0f} ms" for k, v in res[name].items())
+              + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    from bench_train import load_cfg
+
+    cfg = load_cfg(args.size)
+    args.image_size, args.zoom_size = cfg.data.image_size, cfg.data.zoom_size
+    text = report(res, args, load_start, bl.load_average())
+    print(f"\n## {args.section}\n\n{text}")
+    if not args.no_write:
+        bl.write_section(args.section, text)
+        print(f"wrote the '{args.section}' section of {bl.BENCHMARKS_MD}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
