@@ -37,6 +37,14 @@ model:
   head_hidden: 128
   regression_width: 256
   regression_stages: 2
+loss:
+  # The authors' parameter-loss weights (1e-3, 1e-3, 5e-4) leave the orthonormal term in
+  # charge for the few hundred steps a CPU affords: after 300 steps the body-pose loss had
+  # only fallen from 135 to 104. At 100x it reached 7.3 by step 1500 (same data, lr 1e-3).
+  # The paper configs (egopw, echp) keep the authors' weights.
+  global_orient: 1.0e-1
+  body_pose: 1.0e-1
+  betas: 5.0e-2
 train:
   batch_size: 32
   num_steps: 600        # ~0.5 s/step at batch 32 on the shared 2-core machine (untuned)

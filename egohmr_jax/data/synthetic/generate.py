@@ -221,10 +221,7 @@ def make_subject(cfg: SynthConfig, index: int) -> Subject:
 
 def _regions(model) -> np.ndarray:
     """Body part of each vertex: the joint whose bone it follows (argmax skinning weight)."""
-    if getattr(model, "weights", None) is not None:
-        return np.asarray(model.weights).argmax(axis=1)
-    idx, w = np.asarray(model.skin_indices), np.asarray(model.skin_weights)
-    return idx[np.arange(len(idx)), w.argmax(axis=1)]
+    return np.asarray(model.weights).argmax(axis=1)
 
 
 def default_model():
