@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import pickle
-import platform
 import sys
 import tempfile
 import time
@@ -31,19 +30,12 @@ import jax.numpy as jnp  # noqa: E402
 
 from egohmr_jax import smpl  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchlib import cpu_name  # noqa: E402
+
 FLOP_PER_BODY = 15.5e6  # dense LBS: pose blend + skinning (FACTS.md)
 BATCHES = (1, 64, 1024)
 REPEATS = {1: 60, 64: 15, 1024: 4}
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _time_once(fn) -> float:
@@ -123,7 +115,7 @@ def _table(results: dict, peak: float) -> str:
         "float32, CPU, one random SMPL-shaped model (6890 vertices, 10 betas, 207 pose blends,",
         "24 joints) loaded by both. smplx runs with `pose2rot=False` (rotation matrices in, as ours).",
         "",
-        f"Machine: {_cpu_name()}, {os.cpu_count()} cores, load average {load[0]:.1f} at the end."
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores, load average {load[0]:.1f} at the end."
         f" jax {jax.__version__}, torch {torch.__version__}, smplx {version('smplx')},"
         f" numpy {np.__version__}. Measured jitted float32 matmul peak: {peak:.0f} GFLOP/s.",
         "",

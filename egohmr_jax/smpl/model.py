@@ -575,10 +575,7 @@ def rest_joints(model: SMPLModel, betas):
     Returns:
       (..., J, 3) metres.
     """
-    betas = jnp.asarray(betas)
-    dtype = jnp.result_type(betas.dtype, model.dtype)
-    num = betas.shape[-1]
-    return _cast(model.J_template, dtype) + jnp.einsum("...s,jcs->...jc", betas.astype(dtype), _cast(model.J_shapedirs[..., :num], dtype))
+    return _blend_shapes(model.J_template, model.J_shapedirs, betas, model.dtype)
 
 
 def shaped_vertices(model: SMPLModel, betas):
@@ -589,7 +586,12 @@ def shaped_vertices(model: SMPLModel, betas):
     Returns:
       (..., V, 3) metres.
     """
+    return _blend_shapes(model.v_template, model.shapedirs, betas, model.dtype)
+
+
+def _blend_shapes(template, directions, betas, model_dtype):
+    """template (N, 3) + directions (N, 3, S)[..., :S'] . betas (..., S') -> (..., N, 3)."""
     betas = jnp.asarray(betas)
-    dtype = jnp.result_type(betas.dtype, model.dtype)
+    dtype = jnp.result_type(betas.dtype, model_dtype)
     num = betas.shape[-1]
-    return _cast(model.v_template, dtype) + jnp.einsum("...s,vcs->...vc", betas.astype(dtype), _cast(model.shapedirs[..., :num], dtype))
+    return _cast(template, dtype) + jnp.einsum("...s,ncs->...nc", betas.astype(dtype), _cast(directions[..., :num], dtype))
