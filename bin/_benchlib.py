@@ -236,6 +236,14 @@ def table(header: Sequence[str], rows: Sequence[Sequence[object]], align: str | 
     return lines
 
 
+def publish(name: str, body: str, write: bool) -> None:
+    """Print the "## <name>" section and, when ``write``, put it into docs/benchmarks.md."""
+    print(f"\n## {name}\n\n{body}")
+    if write:
+        write_section(name, body)
+        print(f"wrote the '{name}' section of {BENCHMARKS_MD}")
+
+
 def write_section(name: str, body: str, path: Path = BENCHMARKS_MD) -> Path:
     """Replace the "## <name>" section of ``path`` (up to the next "## " heading) by
     "## <name>" + body, or append it; every other section is kept byte for byte."""

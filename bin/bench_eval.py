@@ -195,10 +195,7 @@ def main(argv=None) -> int:
     cfg = load_cfg(args.size)
     args.image_size, args.zoom_size = cfg.data.image_size, cfg.data.zoom_size
     text = report(res, args, load_start, bl.load_average())
-    print(f"\n## {args.section}\n\n{text}")
-    if not args.no_write:
-        bl.write_section(args.section, text)
-        print(f"wrote the '{args.section}' section of {bl.BENCHMARKS_MD}")
+    bl.publish(args.section, text, write=not args.no_write)
     return 0
 
 

@@ -212,10 +212,7 @@ def main(argv=None) -> int:
               f"train {args.batch / r['train']['median']:.2f} img/s, peak RSS {r['peak_rss_gb']:.2f} GiB", flush=True)
     peak = bl.matmul_peak_gflops()
     text = report(res, args, peak, load_start, bl.load_average())
-    print(f"\n## {args.section}\n\n{text}")
-    if not args.no_write:
-        bl.write_section(args.section, text)
-        print(f"wrote the '{args.section}' section of {bl.BENCHMARKS_MD}")
+    bl.publish(args.section, text, write=not args.no_write)
     return 0
 
 

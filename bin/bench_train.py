@@ -476,11 +476,7 @@ def main(argv=None) -> int:
         bl.set_xla_flags(bl.XNNPACK_FLAG)
     peak = bl.matmul_peak_gflops()
     text = report(results, args, peak, load_start, bl.load_average())
-    print()
-    print(f"## {args.section}\n\n{text}")
-    if not args.no_write:
-        bl.write_section(args.section, text)
-        print(f"wrote the '{args.section}' section of {bl.BENCHMARKS_MD}")
+    bl.publish(args.section, text, write=not args.no_write)
     return 0
 
 
