@@ -5,8 +5,8 @@ Each variant runs in its own worker process (XLA flags are read once per process
 
 - ``default``: ``egohmr_jax.nets.resnet.ResNet`` as shipped, no XLA flags;
 - ``xnnpack``: the same with XLA_FLAGS=--xla_cpu_use_xnnpack=true;
-- ``matmul1x1``: every 1x1 convolution computed as a plain matmul over channels (einsum on a
-  strided view), same parameters; patched in this script only, to measure the lever;
+- ``matmul1x1`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1 convolutions, or every
+  convolution (im2col), computed as plain matmuls; same parameters and function;
 - ``bf16``: bfloat16 compute with float32 parameters (AMX); compare with ``torch_bf16``;
 - ``torch``: the peer of bench_train.py (plain torch modules, NCHW); ``torch_cl``: channels_last;
   ``torch_bf16``: autocast bfloat16.
@@ -14,7 +14,7 @@ Each variant runs in its own worker process (XLA flags are read once per process
 Train step = BatchNorm in training mode, loss mean(features^2), gradients, SGD update (the
 optimiser is not the point here). Forward = eval mode.
 
-    python bin/bench_resnet.py                                  # default xnnpack matmul1x1 torch
+    python bin/bench_resnet.py                                  # default matmul1x1 matmul torch
     python bin/bench_resnet.py --variants default bf16 torch torch_bf16
     python bin/bench_resnet.py --size tiny --steps 1 --no-write
 
@@ -31,40 +31,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "ResNet-50 encoder"
-JAX_VARIANTS = ("default", "xnnpack", "matmul1x1", "bf16")
+JAX_VARIANTS = ("default", "xnnpack", "matmul1x1", "matmul", "bf16")
 TORCH_VARIANTS = ("torch", "torch_cl", "torch_bf16")
 SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "tiny": ((1, 1, 1, 1), 16, 64)}  # tiny = synthetic_tiny
-
-
-def _patch_matmul_1x1():
-    """Make nets.resnet build its 1x1 convolutions as matmuls (same 'kernel' (1, 1, Cin, Cout))."""
-    import flax.linen as nn
-    import jax.numpy as jnp
-
-    from egohmr_jax.nets import resnet
-
-    original = resnet._conv
-
-    class MatmulConv1x1(nn.Module):
-        features: int
-        stride: int
-        dtype: object
-        param_dtype: object
-
-        @nn.compact
-        def __call__(self, x):
-            kernel = self.param("kernel", nn.initializers.variance_scaling(2.0, "fan_out", "normal"),
-                                (1, 1, x.shape[-1], self.features), self.param_dtype)
-            if self.stride > 1:
-                x = x[:, :: self.stride, :: self.stride, :]
-            return jnp.einsum("bhwc,co->bhwo", x.astype(self.dtype), kernel[0, 0].astype(self.dtype))
-
-    def conv(features, kernel, stride, name, dtype, param_dtype):
-        if kernel != 1:
-            return original(features, kernel, stride, name, dtype, param_dtype)
-        return MatmulConv1x1(features, stride, dtype, param_dtype, name=name)
-
-    resnet._conv = conv
 
 
 def worker_jax(args) -> dict:
@@ -72,13 +41,12 @@ def worker_jax(args) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    if args.variant == "matmul1x1":
-        _patch_matmul_1x1()
     from egohmr_jax.nets.resnet import ResNet
 
     stages, width, size = SIZES[args.size]
     dtype = jnp.bfloat16 if args.variant == "bf16" else jnp.float32
-    model = ResNet(stage_sizes=stages, width=width, dtype=dtype)
+    conv_impl = args.variant if args.variant in ("matmul1x1", "matmul") else "xla"
+    model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl)
     x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (args.batch, size, size, 3)), jnp.float32)
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=False))(x)
     bl.reset_peak_rss()
@@ -173,9 +141,10 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
         *bl.table(["variant", "forward img/s", "train img/s", "train CPU s/step", "forward vs torch", "train vs torch",
                    "train GFLOP/s", "peak RSS GiB"], rows),
         "",
-        "Variants: default = the shipped module; xnnpack = XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 =",
-        "1x1 convolutions as einsum matmuls (patched in the script); bf16 = bfloat16 compute, float32",
-        "params; torch_cl = channels_last; torch_bf16 = autocast bfloat16.",
+        "Variants: default = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
+        "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul = `ResNet(conv_impl=...)`: the 1x1 convolutions /",
+        "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params;",
+        "torch_cl = channels_last; torch_bf16 = autocast bfloat16.",
         "",
         f"Command: `{bl.command_line()}`",
     ]
@@ -189,7 +158,7 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--variants", nargs="+", choices=JAX_VARIANTS + TORCH_VARIANTS,
-                        default=["default", "xnnpack", "matmul1x1", "torch"])
+                        default=["default", "matmul1x1", "matmul", "torch"])
     parser.add_argument("--section", default=SECTION)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--worker", choices=("jax", "torch"), help=argparse.SUPPRESS)

@@ -13,6 +13,7 @@ framework runs in its own worker process so that peak resident memory is its own
     python bin/bench_train.py --size tiny --steps 2 --no-write
     python bin/bench_train.py --xla-xnnpack         # XLA_FLAGS=--xla_cpu_use_xnnpack=true
     python bin/bench_train.py --bf16                # JAX bf16 encoders vs torch autocast bf16
+    python bin/bench_train.py --encoder-conv xla    # another model.encoder_conv (lever check)
 
 Writes the "## Train step" section of docs/benchmarks.md (``--no-write``: print only).
 """
@@ -303,11 +304,13 @@ def worker_jax(args) -> dict:
     from egohmr_jax.nets.egohmr import EgoHMR
     from egohmr_jax.train import create_train_state, make_train_step
 
+    import dataclasses
+
     cfg = load_cfg(args.size)
     if args.bf16:
-        import dataclasses
-
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_dtype="bfloat16"))
+    if args.encoder_conv:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_conv=args.encoder_conv))
     bl.reset_peak_rss()
     batch_np = random_batch(cfg, args.batch)
     model, disc = EgoHMR(cfg.model), Discriminator()
@@ -410,7 +413,8 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
         "clipping, the discriminator update) against a PyTorch peer of the same network, losses and",
         "optimisers written in the script (plain torch modules, NCHW). Median of the timed steps after",
         f"warm-up; each framework in its own worker process (peak RSS is its own). Batch {args.batch}, {precision},",
-        f"{args.steps} timed steps after {args.warmup} warm-up.",
+        f"{args.steps} timed steps after {args.warmup} warm-up; JAX encoder convolutions: "
+        f"`model.encoder_conv={args.encoder_conv or load_cfg('paper').model.encoder_conv}`.",
         "",
         bl.machine_line(load_start, load_end),
         f"Measured float32 matmul peak (2048^2): jax {peak['jax']:.0f} GFLOP/s, torch {peak.get('torch', float('nan')):.0f} GFLOP/s.",
@@ -443,6 +447,8 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
     parser.add_argument("--bf16", action="store_true", help="JAX bf16 encoders vs torch autocast bf16")
+    parser.add_argument("--encoder-conv", choices=("xla", "matmul", "matmul1x1"),
+                        help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--no-donate", action="store_true", help="do not donate the train state (lever check)")
     parser.add_argument("--channels-last", action="store_true", help="torch peer in channels_last layout")
     parser.add_argument("--section", default=SECTION, help="docs/benchmarks.md section to replace")
@@ -461,6 +467,7 @@ def main(argv=None) -> int:
     common = ["--steps", str(args.steps), "--warmup", str(args.warmup), "--batch", str(args.batch)]
     common += ["--bf16"] if args.bf16 else []
     jax_extra = (["--xla-xnnpack"] if args.xla_xnnpack else []) + (["--no-donate"] if args.no_donate else [])
+    jax_extra += ["--encoder-conv", args.encoder_conv] if args.encoder_conv else []
     torch_extra = ["--channels-last"] if args.channels_last else []
     sizes = ("paper", "tiny") if args.size == "both" else (args.size,)
     results = {}

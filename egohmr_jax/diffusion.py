@@ -155,22 +155,39 @@ def q_sample(schedule: Schedule, z0: jax.Array, t, noise: jax.Array) -> jax.Arra
     return jnp.sqrt(ab) * z0 + jnp.sqrt(1.0 - ab) * noise
 
 
-def reverse_step(schedule: Schedule, z_t: jax.Array, t, eps: jax.Array, noise: jax.Array) -> jax.Array:
+def reverse_step(
+    schedule: Schedule, z_t: jax.Array, t, eps: jax.Array, noise: jax.Array, *, clip_denoised: float | None = None
+) -> jax.Array:
     """One reverse step, Eq. 7: z_{t-1} = mu_theta(z_t, t) + sigma_t * noise.
 
     mu_theta = (z_t - beta_t / sqrt(1 - alpha_bar_t) * eps) / sqrt(1 - beta_t)   (Eq. 5)
     and sigma_t = schedule.sigmas[t - 1] (sqrt(beta_t) for the paper's variance).
 
+    ``clip_denoised=c`` computes the same mean the way DDPM's reference code does, through
+    the clean estimate z0_hat = (z_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t) and the
+    posterior mean of q(z_{t-1} | z_t, z0_hat), with z0_hat clipped to [-c, c] first. Where
+    nothing is clipped the two forms are equal; with alpha_bar_t near 0 the clip stops the
+    1 / sqrt(alpha_bar_t) amplification of eps errors that makes an unclipped chain explode.
+    6D rotation entries lie in [-1, 1], so c = 1 is the natural bound for EgoHMR's latents.
+
     Args:
       z_t: (..., D).  t: int step in 1..T, shape () or z_t.shape[:-1].
       eps: (..., D) predicted noise.  noise: (..., D) standard normal.
+      clip_denoised: None (Eq. 7 as printed) or the bound c > 0.
     Returns: z_{t-1}, (..., D).
     """
     beta = _at(schedule.betas, t, z_t)
     alpha = _at(schedule.alphas, t, z_t)
     alpha_bar = _at(schedule.alpha_bars, t, z_t)
     sigma = _at(schedule.sigmas, t, z_t)
-    mean = (z_t - beta / jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha)
+    if clip_denoised is None:
+        mean = (z_t - beta / jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha)
+    else:
+        alpha_bar_prev = alpha_bar / alpha
+        z0_hat = jnp.clip((z_t - jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha_bar), -clip_denoised, clip_denoised)
+        mean = (jnp.sqrt(alpha_bar_prev) * beta * z0_hat + jnp.sqrt(alpha) * (1.0 - alpha_bar_prev) * z_t) / (
+            1.0 - alpha_bar
+        )
     return mean + sigma * noise
 
 
@@ -182,6 +199,7 @@ def sample(
     shape: tuple[int, ...],
     *,
     return_chain: bool = False,
+    clip_denoised: float | None = None,
 ):
     """Ancestral sampling z_T ~ N(0, I) -> z_0 with ``lax.scan`` over t = T..1.
 
@@ -194,6 +212,7 @@ def sample(
       cond: conditioning pytree passed through unchanged.
       key: PRNG key.  shape: latent shape, e.g. (B, 144).
       return_chain: also return the chain [z_T, ..., z_0] of shape (T + 1,) + shape.
+      clip_denoised: see :func:`reverse_step` (None: Eq. 7 as printed).
     Returns: z_0 of ``shape`` (and the chain if asked).
     """
     T = schedule.num_steps
@@ -206,7 +225,7 @@ def sample(
     def body(z_t, step_inputs):
         t, noise = step_inputs
         eps = eps_fn(z_t, cond, t)
-        z_prev = reverse_step(schedule, z_t, t, eps, noise)
+        z_prev = reverse_step(schedule, z_t, t, eps, noise, clip_denoised=clip_denoised)
         return z_prev, z_prev
 
     z_0, chain = jax.lax.scan(body, z_T, (steps, noises))

@@ -65,6 +65,37 @@ def test_reverse_step_matches_hand_computation_of_eq7():
     np.testing.assert_allclose(got_vec, got, rtol=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["paper", "cosine"])
+def test_clipped_reverse_step_is_eq7_where_nothing_is_clipped_and_bounded_where_it_is(kind):
+    s = diffusion.make_schedule(kind, 10, beta_end=0.5)
+    rng = np.random.default_rng(1)
+    z_t, noise = (jnp.asarray(rng.standard_normal((4, 6)), jnp.float32) for _ in range(2))
+    small_eps = 0.1 * jnp.asarray(rng.standard_normal((4, 6)), jnp.float32)
+    for t in range(2, 11):  # t = 1 divides by sqrt(alpha_bar_1) ~ 1, where float32 cancels
+        plain = diffusion.reverse_step(s, z_t, t, small_eps, noise)
+        loose = diffusion.reverse_step(s, z_t, t, small_eps, noise, clip_denoised=1e6)
+        np.testing.assert_allclose(loose, plain, rtol=1e-4, atol=1e-5)
+    # A wild eps: the clean estimate is clipped to [-1, 1], the result is the posterior mean of
+    # that clipped estimate (computed here from the schedule arrays) plus the step's noise.
+    t, wild = 10, 1e4 * jnp.ones((4, 6))
+    ab, a, b = (float(x[t - 1]) for x in (s.alpha_bars, s.alphas, s.betas))
+    ab_prev = ab / a
+    z0_hat = np.clip((np.asarray(z_t) - math.sqrt(1 - ab) * 1e4) / math.sqrt(ab), -1, 1)
+    expected = (math.sqrt(ab_prev) * b * z0_hat + math.sqrt(a) * (1 - ab_prev) * np.asarray(z_t)) / (1 - ab)
+    expected = expected + float(s.sigmas[t - 1]) * np.asarray(noise)
+    got = diffusion.reverse_step(s, z_t, t, wild, noise, clip_denoised=1.0)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    assert float(jnp.max(jnp.abs(diffusion.reverse_step(s, z_t, t, wild, noise)))) > 100  # unclipped explodes
+
+
+def test_clipped_chain_stays_bounded_with_a_near_zero_alpha_bar_T():
+    s = diffusion.make_schedule("cosine", 10, variance="posterior", final_noise=False)
+    huge = lambda z, c, t: 50.0 * jnp.ones_like(z)  # noqa: E731
+    z0 = diffusion.sample(s, huge, None, jax.random.key(0), (3, 12), clip_denoised=1.0)
+    assert float(jnp.max(jnp.abs(z0))) <= 1.0 + 1e-5
+    assert float(jnp.max(jnp.abs(diffusion.sample(s, huge, None, jax.random.key(0), (3, 12))))) > 10
+
+
 def test_q_sample_moments():
     s = diffusion.make_schedule("cosine", 10)
     n, d = 20000, 4

@@ -34,6 +34,7 @@ from ..smpl.rotations import rot6d_to_matrix
 from .denoiser import Denoiser
 from .heads import RegressionHead, ReweightHead, ShapeHead
 from .mlp import NORM_KINDS
+from .resnet import CONV_IMPLS, ResNet
 
 NUM_JOINTS = 24
 LOWER_BODY_JOINTS = (0, 1, 4, 7, 10, 2, 5, 8, 11)
@@ -47,14 +48,21 @@ class ModelConfig:
     """Every size and switch of the network. Defaults are the paper-size model.
 
     Encoders: ResNet ``encoder_stage_sizes`` / ``encoder_width`` (ResNet-50: (3, 4, 6, 3), 64),
-    features 32 * width; ``encoder_dtype`` is the compute dtype ("float32" | "bfloat16").
+    features 32 * width; ``encoder_dtype`` is the compute dtype ("float32" | "bfloat16");
+    ``encoder_conv`` how convolutions are computed ("xla" | "matmul" | "matmul1x1", see
+    nets.resnet.ResNet.conv_impl: the same function and parameters, a different speed).
     Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
     (must equal their sum, 2048), sinusoid of ``time_embed`` channels through ``time_hidden``,
     ``num_stages`` residual blocks with ``norm`` ("group" | "batch" | "none"), ``num_groups``,
     ``dropout``.
     Diffusion: ``num_steps`` T, ``schedule`` ("paper" | "linear" | "cosine", see
     egohmr_jax.diffusion), ``beta_start`` / ``beta_end`` (linear only), ``variance``
-    ("beta" | "posterior" | "authors") and ``final_noise``.
+    ("beta" | "posterior" | "authors"), ``final_noise`` and ``clip_denoised`` (0: Eq. 7 as
+    printed; c > 0: each step's clean-pose estimate clipped to [-c, c], see
+    diffusion.reverse_step; needed by schedules whose alpha_bar_T is near 0), and
+    ``prediction``: what the denoiser outputs, "eps" (the noise, the paper's Eq. 6) or "x0"
+    (the clean latent; the chain turns it into the equivalent noise, and the denoising loss
+    becomes the mean squared error of the clean latent).
     Heads: ``head_hidden`` for R and S, ``num_betas``.
     Ablations: ``use_local_branch`` False is "w/o D_l" (no zoom encoder, no local branch, w = 0);
     ``reweight`` "fixed" is "w/o R" (w = ``fixed_weight`` everywhere a zoom image is given);
@@ -65,6 +73,7 @@ class ModelConfig:
     encoder_stage_sizes: tuple[int, ...] = (3, 4, 6, 3)
     encoder_width: int = 64
     encoder_dtype: str = "float32"
+    encoder_conv: str = "xla"
 
     pose_proj: int = 512
     feature_proj: int = 1024
@@ -84,6 +93,8 @@ class ModelConfig:
     beta_end: float = 0.02
     variance: str = "beta"
     final_noise: bool = True
+    clip_denoised: float = 0.0
+    prediction: str = "eps"
 
     head_hidden: int = 1024
     num_betas: int = 10
@@ -108,13 +119,17 @@ class ModelConfig:
             "norm": (self.norm, NORM_KINDS),
             "reweight": (self.reweight, ("learned", "fixed")),
             "head": (self.head, ("diffusion", "regression")),
+            "prediction": (self.prediction, ("eps", "x0")),
             "encoder_dtype": (self.encoder_dtype, tuple(_DTYPES)),
+            "encoder_conv": (self.encoder_conv, CONV_IMPLS),
         }
         for key, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"ModelConfig.{key}: {value!r} is not one of {allowed}")
         if not 0.0 <= self.fixed_weight <= 1.0:
             raise ValueError(f"ModelConfig.fixed_weight must lie in [0, 1]; got {self.fixed_weight}")
+        if not self.clip_denoised >= 0.0:
+            raise ValueError(f"ModelConfig.clip_denoised must be >= 0 (0: off); got {self.clip_denoised}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"ModelConfig.dropout must lie in [0, 1); got {self.dropout}")
 
@@ -171,7 +186,8 @@ class ModelOutput:
     image).  pose6d (B, 24, 6): the blended pose.  rotmat (B, 24, 3, 3): pose6d by
     Gram-Schmidt, global orientation first.  betas (B, num_betas).
     eps_pred_full / eps_full (B, 144) and eps_pred_local / eps_local (B, 54): the
-    noise-loss pairs when a target was given, else None.
+    denoising-loss pairs (the denoiser's output and its target: the noise, or the clean
+    latent with ``prediction="x0"``) when a target was given, else None.
     """
 
     pose6d_full: jax.Array
@@ -198,23 +214,20 @@ def blend_lower_body(pose6d_full: jax.Array, pose6d_local: jax.Array, weights: j
     return pose6d_full.at[..., idx, :].set(lower)
 
 
-def _default_encoder():
-    from .resnet import ResNet
-
-    return ResNet
-
-
 class EgoHMR(nn.Module):
     """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``) must accept
-    ``(stage_sizes=, width=, dtype=)`` and map (B, H, W, 3) to (B, cfg.feature_dim)."""
+    ``(stage_sizes=, width=, dtype=)`` (and ``conv_impl=`` when ``cfg.encoder_conv`` is not
+    "xla") and map (B, H, W, 3) to (B, cfg.feature_dim)."""
 
     cfg: ModelConfig
     encoder_cls: Optional[Callable[..., nn.Module]] = None
 
     def setup(self):
         cfg = self.cfg
-        encoder = self.encoder_cls or _default_encoder()
+        encoder = self.encoder_cls or ResNet
         enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=_DTYPES[cfg.encoder_dtype])
+        if cfg.encoder_conv != "xla":
+            enc_kwargs["conv_impl"] = cfg.encoder_conv
         self.encoder_full = encoder(**enc_kwargs)
         if cfg.use_local_branch:
             self.encoder_local = encoder(**enc_kwargs)
@@ -288,12 +301,23 @@ class EgoHMR(nn.Module):
         dropout_key = self.make_rng("dropout") if train and self.cfg.dropout > 0 else None
         mutable = ["batch_stats"] if train and "batch_stats" in variables else False
 
+        schedule = self.cfg.make_schedule()
+
         def eps_fn(z_t, cond, t):
             rngs = {"dropout": jax.random.fold_in(dropout_key, t)} if dropout_key is not None else None
             result = unbound.apply(variables, z_t, cond, t, train=train, rngs=rngs, mutable=mutable)
-            return result[0] if mutable else result
+            out = result[0] if mutable else result
+            return self._as_eps(schedule, z_t, t, out)
 
         return eps_fn
+
+    def _as_eps(self, schedule: diffusion.Schedule, z_t: jax.Array, t, out: jax.Array) -> jax.Array:
+        """The noise a denoiser output stands for: itself, or (prediction "x0") the noise
+        that takes the predicted clean latent to z_t under q(z_t | z_0)."""
+        if self.cfg.prediction == "eps":
+            return out
+        alpha_bar = schedule.alpha_bars[jnp.asarray(t) - 1].astype(z_t.dtype)[..., None]
+        return (z_t - jnp.sqrt(alpha_bar) * out) / jnp.sqrt(1.0 - alpha_bar)
 
     def _run_chain(self, name: str, cond: jax.Array, key: jax.Array, num_joints: int, train: bool) -> jax.Array:
         shape = cond.shape[:-1] + (num_joints, 6)
@@ -303,7 +327,14 @@ class EgoHMR(nn.Module):
             self._eps_fn(name, train=False)
             return jnp.broadcast_to(jnp.asarray((1.0, 0.0, 0.0, 0.0, 1.0, 0.0), cond.dtype), shape)
         schedule = self.cfg.make_schedule()
-        z0 = diffusion.sample(schedule, self._eps_fn(name, train), cond, key, cond.shape[:-1] + (6 * num_joints,))
+        z0 = diffusion.sample(
+            schedule,
+            self._eps_fn(name, train),
+            cond,
+            key,
+            cond.shape[:-1] + (6 * num_joints,),
+            clip_denoised=self.cfg.clip_denoised or None,
+        )
         return z0.reshape(shape)
 
     def decode(self, features: Features, *, train: bool = False) -> ModelOutput:
@@ -377,12 +408,17 @@ class EgoHMR(nn.Module):
         z0_full = target_pose6d.reshape(batch_shape + (6 * NUM_JOINTS,)).astype(schedule.betas.dtype)
         z_t, t, eps_full = diffusion.diffuse(schedule, z0_full, key_full)
         eps_pred_full = self.denoiser_full(z_t, features.full, t, train=train)
+        if self.cfg.prediction == "x0":
+            eps_full = z0_full
         eps_pred_local = eps_local = None
         if features.local is not None and self.cfg.use_local_branch:
             z0_local = target_pose6d[..., jnp.asarray(LOWER_BODY_JOINTS), :].reshape(batch_shape + (6 * NUM_LOWER,))
+            z0_local = z0_local.astype(schedule.betas.dtype)
             eps_local = jax.random.normal(key_local, z0_local.shape, z0_local.dtype)
-            z_t_local = diffusion.q_sample(schedule, z0_local.astype(schedule.betas.dtype), t, eps_local)
+            z_t_local = diffusion.q_sample(schedule, z0_local, t, eps_local)
             eps_pred_local = self.denoiser_local(z_t_local, features.local, t, train=train)
+            if self.cfg.prediction == "x0":
+                eps_local = z0_local
         return out.replace(
             eps_pred_full=eps_pred_full, eps_full=eps_full, eps_pred_local=eps_pred_local, eps_local=eps_local
         )

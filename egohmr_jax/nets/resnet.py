@@ -35,9 +35,54 @@ BN_EPSILON = 1e-5
 EXPANSION = 4
 
 
+CONV_IMPLS = ("xla", "matmul", "matmul1x1")
+
+_HE_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
+
+
+class MatmulConv(nn.Module):
+    """A bias-free k x k convolution computed as one matmul over (k * k * C_in) patches.
+
+    Same parameter ('kernel', (k, k, C_in, C_out)) and same padding as the ``nn.Conv`` of
+    :func:`_conv`, so weights and checkpoints are interchangeable. XLA's CPU convolutions
+    (forward and both gradients) run far below the machine's matmul speed, while a matmul
+    reaches it; a 1x1 convolution is a matmul already, a k x k one becomes one on its k*k
+    shifted views (im2col), which costs k*k times the activation memory.
+    """
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        k, s = self.kernel_size, self.stride
+        kernel = self.param("kernel", _HE_FAN_OUT, (k, k, x.shape[-1], self.features), self.param_dtype)
+        x = x.astype(self.dtype)
+        if k == 1:
+            patches = x[:, ::s, ::s, :]
+        else:
+            pad = k // 2
+            x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
+            height = (x.shape[1] - k) // s + 1
+            width = (x.shape[2] - k) // s + 1
+            views = [
+                x[:, i : i + s * (height - 1) + 1 : s, j : j + s * (width - 1) + 1 : s, :]
+                for i in range(k)
+                for j in range(k)
+            ]
+            patches = jnp.concatenate(views, axis=-1)  # (kh, kw, C_in) order, as the kernel
+        weights = kernel.reshape(-1, self.features).astype(self.dtype)
+        return jnp.einsum("bhwc,co->bhwo", patches, weights)
+
+
 def _conv(
-    features: int, kernel: int, stride: int, name: str, dtype: Any, param_dtype: Any
-) -> nn.Conv:
+    features: int, kernel: int, stride: int, name: str, dtype: Any, param_dtype: Any, impl: str = "xla"
+) -> nn.Module:
+    if impl == "matmul" or (impl == "matmul1x1" and kernel == 1):
+        return MatmulConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype, name=name)
     pad = kernel // 2
     return nn.Conv(
         features,
@@ -48,7 +93,7 @@ def _conv(
         dtype=dtype,
         param_dtype=param_dtype,
         # He-normal fan-out, as torchvision initialises its convolutions.
-        kernel_init=nn.initializers.variance_scaling(2.0, "fan_out", "normal"),
+        kernel_init=_HE_FAN_OUT,
         name=name,
     )
 
@@ -77,11 +122,12 @@ class Bottleneck(nn.Module):
     stride: int = 1
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
         out_features = EXPANSION * self.width
-        conv = partial(_conv, dtype=self.dtype, param_dtype=self.param_dtype)
+        conv = partial(_conv, dtype=self.dtype, param_dtype=self.param_dtype, impl=self.conv_impl)
         norm = partial(_batch_norm, train, dtype=self.dtype, param_dtype=self.param_dtype)
         y = nn.relu(norm("bn1")(conv(self.width, 1, 1, "conv1")(x)))
         y = nn.relu(norm("bn2")(conv(self.width, 3, self.stride, "conv2")(y)))
@@ -104,6 +150,10 @@ class ResNet(nn.Module):
       dtype: compute dtype; bfloat16 with float32 params gives mixed-precision compute
         (BatchNorm statistics are reduced in float32 either way).
       param_dtype: dtype of params and batch_stats (float32; float64 needs jax x64 mode).
+      conv_impl: "xla" (lax convolutions), "matmul1x1" (1x1 convolutions as matmuls) or
+        "matmul" (every convolution as a matmul over its patches, see :class:`MatmulConv`).
+        Same parameters and the same function up to float rounding; only speed and memory
+        differ (docs/benchmarks.md).
 
     Call: `__call__(x, train)` with x of shape (..., H, W, 3), float, already normalised.
     `train=True` uses batch statistics and updates 'batch_stats' (apply with
@@ -116,6 +166,7 @@ class ResNet(nn.Module):
     width: int = 64
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
+    conv_impl: str = "xla"
 
     @property
     def num_features(self) -> int:
@@ -130,10 +181,12 @@ class ResNet(nn.Module):
                 f"ResNet expects normalised float images; got dtype {x.dtype} "
                 "(convert and normalise in the data transforms)"
             )
+        if self.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"ResNet: unknown conv_impl {self.conv_impl!r}; expected one of {CONV_IMPLS}")
         batch_shape = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:]).astype(self.dtype)
 
-        x = _conv(self.width, 7, 2, "conv1", self.dtype, self.param_dtype)(x)
+        x = _conv(self.width, 7, 2, "conv1", self.dtype, self.param_dtype, self.conv_impl)(x)
         x = nn.relu(_batch_norm(train, "bn1", self.dtype, self.param_dtype)(x))
         # Padding with -inf (Flax's max_pool default) matches torch's implicit padding.
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
@@ -145,6 +198,7 @@ class ResNet(nn.Module):
                     stride=2 if stage > 0 and block == 0 else 1,
                     dtype=self.dtype,
                     param_dtype=self.param_dtype,
+                    conv_impl=self.conv_impl,
                     name=f"layer{stage + 1}_{block}",
                 )(x, train)
 

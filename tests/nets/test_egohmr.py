@@ -303,3 +303,36 @@ def test_batchnorm_denoiser_option_trains_through_the_chain():
     moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), upd["batch_stats"]["denoiser_full"],
                          variables["batch_stats"]["denoiser_full"])
     assert max(jax.tree.leaves(moved)) > 0
+
+
+def test_x0_prediction_turns_the_denoiser_output_into_the_chain_result():
+    # A denoiser whose output layer ignores its input and predicts the clean latent c: with
+    # the posterior variance (no noise at t = 1) every sample must come out exactly c, which
+    # only holds if the x0 -> eps conversion inverts the reverse step's clean estimate (to
+    # float32 round-off amplified by 1 / sqrt(1 - alpha_bar_1) = 100: about 1e-4).
+    cfg = ModelConfig.tiny(schedule="linear", beta_end=0.5, variance="posterior", clip_denoised=1.0, prediction="x0")
+    model = EgoHMR(cfg, encoder_cls=StandInEncoder)
+    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    image, zoom, weak_pose, _ = _batch()
+    rng = np.random.default_rng(3)
+    targets = {}
+    params = jax.tree.map(lambda x: x, variables["params"])
+    for name, width in (("denoiser_full", 144), ("denoiser_local", 54)):
+        c = jnp.asarray(rng.uniform(-0.9, 0.9, width), jnp.float32)
+        out = params[name]["output"]
+        params[name]["output"] = {"kernel": jnp.zeros_like(out["kernel"]), "bias": c}
+        targets[name] = c
+    variables = {**variables, "params": params}
+    samples = jax.jit(lambda v: sample_poses(model, v, image, zoom, _key(1), 3))(variables)
+    want_full = jnp.broadcast_to(targets["denoiser_full"].reshape(24, 6), samples.pose6d_full.shape)
+    np.testing.assert_allclose(samples.pose6d_full, want_full, atol=5e-4)
+    want_local = jnp.broadcast_to(targets["denoiser_local"].reshape(9, 6), samples.pose6d_local.shape)
+    np.testing.assert_allclose(samples.pose6d_local, want_local, atol=5e-4)
+    # Training pairs: the denoiser output against the clean target latent.
+    target6d = matrix_to_rot6d(weak_pose)
+    out = model.apply(variables, image, zoom, train=True, target_pose6d=target6d, rngs=_rngs(2), mutable=["batch_stats"])[0]
+    np.testing.assert_allclose(out.eps_full, target6d.reshape(B, 144), atol=1e-6)
+    np.testing.assert_allclose(out.eps_pred_full, jnp.broadcast_to(targets["denoiser_full"], (B, 144)), atol=1e-6)
+    np.testing.assert_allclose(out.eps_local, target6d[:, jnp.asarray(LOWER_BODY_JOINTS)].reshape(B, 54), atol=1e-6)
+    with pytest.raises(ValueError, match="prediction"):
+        ModelConfig(prediction="v")

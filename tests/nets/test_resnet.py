@@ -228,3 +228,39 @@ def test_width_and_depth_knobs_set_the_feature_size():
     assert out.shape == (1, 4 * 4 * 2) == (1, model.num_features)
     assert {"layer2_0", "layer2_1"} <= set(variables["params"])
     assert "downsample_conv" not in variables["params"]["layer2_1"]
+
+
+@pytest.mark.parametrize("impl", ["matmul", "matmul1x1"])
+@pytest.mark.parametrize("size", [32, 29])
+def test_matmul_convolutions_compute_the_same_function_and_gradients(tiny, impl, size):
+    # float64, because train-mode BatchNorm over a batch of two amplifies float32 rounding
+    # (1e-3 apart in float32); odd sizes exercise the bounds of strided 3x3 / 7x7 patches.
+    _, _, variables, _, _ = tiny
+    with jax.enable_x64(True):
+        kw = dict(dtype=jnp.float64, param_dtype=jnp.float64)
+        reference, other = ResNetTiny(**kw), ResNetTiny(conv_impl=impl, **kw)
+        v64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), variables)
+        x = jnp.asarray(_images(3, (2, size, size, 3)), jnp.float64)
+        assert jax.tree_util.tree_structure(_init(other, x)) == jax.tree_util.tree_structure(v64)
+
+        def loss(model, params):
+            y, _ = model.apply({**v64, "params": params}, x, train=True, mutable=["batch_stats"])
+            return jnp.sum(jnp.sin(y))
+
+        for train in (False, True):
+            mutable = ["batch_stats"] if train else False
+            want = jax.tree_util.tree_leaves(reference.apply(v64, x, train=train, mutable=mutable))[0]
+            got = jax.tree_util.tree_leaves(other.apply(v64, x, train=train, mutable=mutable))[0]
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+        grad_want = dict(jax.tree_util.tree_leaves_with_path(jax.jit(jax.grad(lambda p: loss(reference, p)))(v64["params"])))
+        grad_got = dict(jax.tree_util.tree_leaves_with_path(jax.jit(jax.grad(lambda p: loss(other, p)))(v64["params"])))
+        assert grad_got.keys() == grad_want.keys()
+        for path, want in grad_want.items():
+            # Relative to each gradient's scale: BatchNorm over two examples is ill-conditioned.
+            atol = 1e-7 * float(jnp.max(jnp.abs(want)))
+            np.testing.assert_allclose(grad_got[path], want, rtol=1e-6, atol=atol, err_msg=jax.tree_util.keystr(path))
+
+
+def test_unknown_conv_impl_is_rejected():
+    with pytest.raises(ValueError, match="conv_impl 'winograd'"):
+        _init(ResNetTiny(conv_impl="winograd"), _images(0))
