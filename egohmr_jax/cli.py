@@ -42,6 +42,7 @@ FAST_OVERRIDES = (
     "data.zoom_size=16",
     "train.batch_size=4",
     "train.num_steps=3",
+    "train.warmup_steps=1",
     "train.log_every=1",
     "train.val_every=0",
     "train.checkpoint_every=3",

@@ -661,6 +661,15 @@ def validate(cfg: Config) -> Config:
     model_betas = getattr(model, "num_betas", None)
     if model_betas is not None and model_betas != cfg.body.num_betas:
         problems.append(f"model.num_betas={model_betas} differs from body.num_betas={cfg.body.num_betas}")
+    train = cfg.train
+    schedule = getattr(train, "lr_schedule", "constant")
+    if schedule not in ("constant", "cosine"):
+        problems.append(f"train.lr_schedule must be 'constant' or 'cosine', got {schedule!r}")
+    elif schedule == "cosine":
+        decay = train.lr_decay_steps if train.lr_decay_steps is not None else train.num_steps
+        if decay is not None and decay <= train.warmup_steps:
+            problems.append(f"train.warmup_steps={train.warmup_steps} must be below the cosine decay's "
+                            f"{decay} steps (train.lr_decay_steps, else train.num_steps)")
     num_samples = getattr(cfg.eval, "num_samples", 1)
     if num_samples is not None and num_samples < 1:
         problems.append(f"eval.num_samples must be at least 1, got {num_samples}")

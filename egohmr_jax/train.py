@@ -50,6 +50,9 @@ class TrainConfig:
     num_steps: int | None = None    # total optimiser steps; overrides epochs when set
     optimizer: str = "adamw"        # "adamw" | "adam"
     learning_rate: float = 1e-4
+    lr_schedule: str = "constant"   # "constant" | "cosine" (generator and discriminator)
+    warmup_steps: int = 0           # linear warm-up from 0 (cosine schedule only)
+    lr_decay_steps: int | None = None  # cosine: steps to decay over; None = the run's total steps
     weight_decay: float = 1e-4      # AdamW only
     grad_clip: float | None = 1.0   # generator global-norm clip; None = off
     disc_learning_rate: float = 1e-4
@@ -105,9 +108,27 @@ class TrainState:
 TRAIN_KEYS = ("image", "zoom", "weak_pose", "weak_betas", "has_weak")
 
 
-def make_optimizer(name: str, learning_rate: float, weight_decay: float,
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate_schedule(peak: float, kind: str = "constant", warmup_steps: int = 0,
+                           decay_steps: int | None = None):
+    """The learning rate of each step: a constant, or linear warm-up then cosine decay to 0."""
+    if kind == "constant":
+        return peak
+    if kind != "cosine":
+        raise ValueError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {kind!r}")
+    if not decay_steps or decay_steps <= warmup_steps:
+        raise ValueError(f"the cosine schedule needs train.lr_decay_steps (or train.num_steps) > "
+                         f"train.warmup_steps={warmup_steps}; got {decay_steps}")
+    return optax.warmup_cosine_decay_schedule(0.0, peak, warmup_steps, decay_steps, end_value=0.0)
+
+
+def make_optimizer(name: str, learning_rate, weight_decay: float,
                    grad_clip: float | None) -> optax.GradientTransformation:
-    """Adam or AdamW with optional global-norm gradient clipping (applied first)."""
+    """Adam or AdamW with optional global-norm gradient clipping (applied first).
+
+    learning_rate: a float or an optax schedule (see learning_rate_schedule)."""
     if name == "adamw":
         opt = optax.adamw(learning_rate, weight_decay=weight_decay)
     elif name == "adam":
@@ -123,8 +144,13 @@ def make_optimizer(name: str, learning_rate: float, weight_decay: float,
 
 def _optimizers(cfg):
     t = cfg.train
-    gen = make_optimizer(t.optimizer, t.learning_rate, t.weight_decay, t.grad_clip)
-    disc = make_optimizer(t.optimizer, t.disc_learning_rate, t.disc_weight_decay,
+    decay = t.lr_decay_steps if t.lr_decay_steps is not None else t.num_steps
+
+    def rate(peak):
+        return learning_rate_schedule(peak, t.lr_schedule, t.warmup_steps, decay)
+
+    gen = make_optimizer(t.optimizer, rate(t.learning_rate), t.weight_decay, t.grad_clip)
+    disc = make_optimizer(t.optimizer, rate(t.disc_learning_rate), t.disc_weight_decay,
                           t.disc_grad_clip)
     return gen, disc
 
@@ -288,8 +314,9 @@ def _memo(key, build):
 def _step_key(cfg):
     """The parts of the config a train step depends on."""
     t = cfg.train
-    return (cfg.model, cfg.loss, t.optimizer, t.learning_rate, t.weight_decay, t.grad_clip,
-            t.disc_learning_rate, t.disc_weight_decay, t.disc_grad_clip, t.use_discriminator)
+    return (cfg.model, cfg.loss, t.optimizer, t.learning_rate, t.lr_schedule, t.warmup_steps,
+            t.lr_decay_steps, t.num_steps, t.weight_decay, t.grad_clip, t.disc_learning_rate,
+            t.disc_weight_decay, t.disc_grad_clip, t.use_discriminator)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -703,6 +730,9 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
                          f"{mesh.size} devices of the mesh")
     train_source = make_source(cfg.data, cfg.data.train_split)
     num_steps = total_steps(cfg, len(train_source))
+    if cfg.train.lr_schedule != "constant" and cfg.train.lr_decay_steps is None:
+        # An epoch-based run learns its length only here; the schedule decays over all of it.
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr_decay_steps=num_steps))
     model = EgoHMR(cfg.model)
     disc = Discriminator()
     body_model = _body_for_loss(cfg)

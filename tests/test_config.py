@@ -352,3 +352,10 @@ def test_validate_returns_valid_config_unchanged():
 def test_defaults_are_the_paper_model():
     cfg = load_config(None, check=False)
     assert cfg == Config()
+
+
+def test_cosine_warmup_longer_than_the_run_is_rejected():
+    with pytest.raises(ConfigError, match=r"train.warmup_steps=900 must be below the cosine decay's 600 steps"):
+        load_config("synthetic_tiny", ["train.lr_schedule=cosine", "train.warmup_steps=900", "train.num_steps=600"])
+    with pytest.raises(ConfigError, match="train.lr_schedule must be 'constant' or 'cosine'"):
+        load_config("synthetic_tiny", ["train.lr_schedule=step"])

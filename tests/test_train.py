@@ -176,3 +176,21 @@ def test_bad_settings_are_rejected():
         train_mod.make_optimizer("sgd", 1e-4, 0.0, None)
     with pytest.raises(ValueError, match="num_devices"):
         train_mod.make_mesh(len(jax.devices()) + 1)
+
+
+def test_cosine_schedule_warms_up_decays_to_zero_and_drives_both_optimizers():
+    rate = train_mod.learning_rate_schedule(1e-3, "cosine", warmup_steps=10, decay_steps=110)
+    assert float(rate(0)) == 0.0 and float(rate(10)) == pytest.approx(1e-3)
+    assert float(rate(60)) == pytest.approx(0.5e-3, rel=1e-4) and float(rate(110)) == pytest.approx(0.0, abs=1e-12)
+    assert train_mod.learning_rate_schedule(1e-3) == 1e-3
+    with pytest.raises(ValueError, match="lr_decay_steps"):
+        train_mod.learning_rate_schedule(1e-3, "cosine", warmup_steps=10, decay_steps=None)
+    # The optimizers follow the schedule: the first update of a warm-up from 0 is zero.
+    cfg = Config(train=TrainConfig(lr_schedule="cosine", warmup_steps=5, num_steps=50, grad_clip=None))
+    gen, disc = train_mod._optimizers(cfg)
+    params = {"w": jax.numpy.ones(3)}
+    for opt in (gen, disc):
+        updates, _ = opt.update({"w": jax.numpy.ones(3)}, opt.init(params), params)
+        assert float(jax.numpy.max(jax.numpy.abs(updates["w"]))) == 0.0
+    with pytest.raises(ValueError, match="lr_schedule"):
+        train_mod.learning_rate_schedule(1e-3, "step")

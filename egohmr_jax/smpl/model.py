@@ -515,12 +515,18 @@ def _forward_flat(model: SMPLModel, dtype, betas, rots, transl):
     num = betas.shape[-1]
 
     shapedirs = _cast(model.shapedirs[..., :num], dtype).reshape(num_vertices * 3, num)
-    v_shaped = _cast(model.v_template, dtype).reshape(1, -1) + betas @ shapedirs.T  # (N, 3V)
     rest = _rest_joints_flat(model, betas, dtype)
-
     feature = rot.pose_feature(rots[:, 1:])  # (N, 9 (J - 1))
     posedirs = _cast(model.posedirs, dtype).reshape(num_vertices * 3, -1)
-    v_posed = (v_shaped + feature @ posedirs.T).reshape(n, num_vertices, 3)
+    if n == 1:
+        # Matrix-vector products with the directions on the left, so that XLA streams the 17 MB
+        # of posedirs in storage order: `feature @ posedirs.T` becomes a transposing loop
+        # fusion about 3x slower at batch 1 (and the left form is slower from batch 4 on).
+        offsets = shapedirs @ betas.T + posedirs @ feature.T  # (3V, N)
+        v_posed = _cast(model.v_template, dtype) + offsets.T.reshape(n, num_vertices, 3)
+    else:  # a real matrix product, which XLA runs well in this orientation
+        offsets = betas @ shapedirs.T + feature @ posedirs.T  # (N, 3V)
+        v_posed = _cast(model.v_template, dtype) + offsets.reshape(n, num_vertices, 3)
 
     world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
     vertices = _skin(model, dtype, world_rot, world_pos, rest, v_posed)
