@@ -2,11 +2,15 @@
 """Benchmark the SMPL kernel against smplx (PyTorch) on the same random SMPL-shaped model.
 
 Measures bodies/s of ``smpl.forward`` (vertices + joints) and ``smpl.forward_joints`` at
-batch 1, 64 and 1024 on CPU in float32, and smplx's SMPL forward in the same run, timed
-interleaved (ours, theirs, ours, ...) so that load from other processes hits both alike.
+batch 1, 64 and 1024 on CPU in float32, and smplx's SMPL forward in the same run. Each library
+runs in its own worker process, alternately (ours, smplx, ours, smplx): in one process
+PyTorch's OpenMP workers keep spinning on both cores after each call and slow whatever runs
+next (a 45 us joints-only call measured 350 us right after an smplx call), and waking them
+after a pause slows smplx. Each worker times blocks of back-to-back calls in its own steady
+state; the table holds the median over blocks and workers.
 Prints a table and replaces the "## SMPL" section of docs/benchmarks.md.
 
-    python bin/bench_smpl.py                 # ~2-3 minutes on 2 cores
+    python bin/bench_smpl.py                 # ~3 minutes on 2 cores
     python bin/bench_smpl.py --no-write      # print only
 """
 
@@ -31,27 +35,26 @@ import jax.numpy as jnp  # noqa: E402
 from egohmr_jax import smpl  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _benchlib as bl  # noqa: E402
 from _benchlib import cpu_name  # noqa: E402
 
 FLOP_PER_BODY = 15.5e6  # dense LBS: pose blend + skinning (FACTS.md)
 BATCHES = (1, 64, 1024)
-REPEATS = {1: 60, 64: 15, 1024: 4}
+REPEATS = {1: 15, 64: 9, 1024: 4}  # timed blocks per worker
+CALLS = {1: 20, 64: 3, 1024: 1}  # back-to-back calls per timed block
 
 
-def _time_once(fn) -> float:
+def _time_block(fn, calls: int) -> float:
     start = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    return (time.perf_counter() - start) / calls
+
+
+def _blocks(fn, calls: int, blocks: int) -> list[float]:
+    fn()  # compile / warm up
     fn()
-    return time.perf_counter() - start
-
-
-def _interleaved(fns: dict, repeats: int) -> dict:
-    for fn in fns.values():
-        fn()  # compile / warm up
-    times = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            times[name].append(_time_once(fn))
-    return {name: float(np.median(t)) for name, t in times.items()}
+    return [_time_block(fn, calls) for _ in range(blocks)]
 
 
 def _matmul_peak() -> float:
@@ -59,45 +62,71 @@ def _matmul_peak() -> float:
     a = jnp.ones((1024, 1024), jnp.float32)
     f = jax.jit(lambda x: x @ x)
     jax.block_until_ready(f(a))
-    t = min(_time_once(lambda: jax.block_until_ready(f(a))) for _ in range(10))
+    t = min(_time_block(lambda: jax.block_until_ready(f(a)), 1) for _ in range(10))
     return 2 * 1024**3 / t / 1e9
 
 
-def run(repeat_scale: float = 1.0) -> tuple[str, dict]:
-    import torch
-    import smplx
-
-    torch.set_num_threads(os.cpu_count() or 1)
-    tmp = Path(tempfile.mkdtemp(prefix="bench_smpl_"))
+def _model_file(tmp: Path) -> Path:
     arrays = smpl.random_model_arrays(num_vertices=6890, num_betas=10, max_influences=4, seed=0)
     path = tmp / "SMPL_NEUTRAL.pkl"
     with open(path, "wb") as fh:
         pickle.dump(arrays, fh, protocol=2)
-    model = smpl.load(path)
-    reference = smplx.SMPL(model_path=str(path), num_betas=10)
+    return path
 
-    full = jax.jit(lambda m, b, p, g: smpl.forward(m, b, p, g))
-    joints_only = jax.jit(lambda m, b, p, g: smpl.forward_joints(m, b, p, g))
-    results = {}
+
+def _inputs(batch: int):
+    rng = np.random.default_rng(batch)
+    mats = np.asarray(smpl.rotations.axis_angle_to_matrix(rng.normal(0, 0.5, (batch, 24, 3)).astype(np.float32)))
+    return rng.normal(0, 1, (batch, 10)).astype(np.float32), mats
+
+
+def worker(library: str, repeat_scale: float) -> dict:
+    """Seconds per call of each measured function at each batch: {fn: {batch: [block means]}}."""
+    path = _model_file(Path(tempfile.mkdtemp(prefix="bench_smpl_")))
+    out = {}
+    if library == "ours":
+        model = smpl.load(path)
+        full = jax.jit(lambda m, b, p, g: smpl.forward(m, b, p, g))
+        joints_only = jax.jit(lambda m, b, p, g: smpl.forward_joints(m, b, p, g))
+        fns = {"full": full, "joints": joints_only}
+        out = {name: {} for name in fns}
+        for batch in BATCHES:
+            betas, mats = _inputs(batch)
+            args = (jnp.asarray(betas), jnp.asarray(mats[:, 1:]), jnp.asarray(mats[:, 0]))
+            blocks = max(3, int(REPEATS[batch] * repeat_scale))
+            for name, fn in fns.items():
+                out[name][batch] = _blocks(lambda: jax.block_until_ready(fn(model, *args)), CALLS[batch], blocks)
+        return out
+    import smplx
+    import torch
+
+    torch.set_num_threads(os.cpu_count() or 1)
+    reference = smplx.SMPL(model_path=str(path), num_betas=10)
+    out = {"smplx": {}}
     for batch in BATCHES:
-        rng = np.random.default_rng(batch)
-        mats = np.asarray(jax.jit(smpl.rotations.axis_angle_to_matrix)(rng.normal(0, 0.5, (batch, 24, 3)).astype(np.float32)))
-        betas = rng.normal(0, 1, (batch, 10)).astype(np.float32)
-        args = (jnp.asarray(betas), jnp.asarray(mats[:, 1:]), jnp.asarray(mats[:, 0]))
+        betas, mats = _inputs(batch)
         t_betas, t_mats = torch.from_numpy(betas.copy()), torch.from_numpy(mats.copy())
 
         def theirs():
             with torch.no_grad():
                 reference(betas=t_betas, body_pose=t_mats[:, 1:], global_orient=t_mats[:, :1], pose2rot=False)
 
-        fns = {
-            "full": lambda: jax.block_until_ready(full(model, *args)),
-            "joints": lambda: jax.block_until_ready(joints_only(model, *args)),
-            "smplx": theirs,
-        }
-        repeats = max(3, int(REPEATS[batch] * repeat_scale))
-        results[batch] = _interleaved(fns, repeats)
-        print(f"batch {batch}: " + ", ".join(f"{k} {batch / v:,.0f}/s" for k, v in results[batch].items()), flush=True)
+        out["smplx"][batch] = _blocks(theirs, CALLS[batch], max(3, int(REPEATS[batch] * repeat_scale)))
+    return out
+
+
+def run(repeat_scale: float = 1.0, rounds: int = 2) -> tuple[str, dict]:
+    samples: dict = {}
+    for _ in range(rounds):
+        for library in ("ours", "smplx"):
+            res = bl.run_worker(__file__, library, ["--repeat-scale", str(repeat_scale)])
+            for name, per_batch in res.items():
+                for batch, times in per_batch.items():
+                    samples.setdefault(int(batch), {}).setdefault(name, []).extend(times)
+    results = {batch: {name: float(np.median(t)) for name, t in sorted(d.items(), key=lambda kv: ("full", "joints", "smplx").index(kv[0]))}
+               for batch, d in sorted(samples.items())}
+    for batch, r in results.items():
+        print(f"batch {batch}: " + ", ".join(f"{k} {batch / v:,.0f}/s" for k, v in r.items()), flush=True)
     peak = _matmul_peak()
     return _table(results, peak), results
 
@@ -111,7 +140,8 @@ def _table(results: dict, peak: float) -> str:
     lines = [
         "## SMPL",
         "",
-        "`bin/bench_smpl.py`: bodies/s (median of interleaved runs: ours, smplx, ours, ...),",
+        "`bin/bench_smpl.py`: bodies/s, each library in its own worker process, run alternately (ours, smplx, ours, smplx);",
+        "median over blocks of back-to-back calls (20 at batch 1, 3 at 64, 1 at 1024) in each worker's steady state,",
         "float32, CPU, one random SMPL-shaped model (6890 vertices, 10 betas, 207 pose blends,",
         "24 joints) loaded by both. smplx runs with `pose2rot=False` (rotation matrices in, as ours).",
         "",
@@ -136,7 +166,7 @@ def _table(results: dict, peak: float) -> str:
         f"FLOP bound: {FLOP_PER_BODY / 1e6:.1f} MFLOP per body at the measured matmul peak ="
         f" {peak * 1e9 / FLOP_PER_BODY:,.0f} bodies/s. At batch 1 the pose blend is a matrix-vector"
         " product that reads all of posedirs (17 MB): memory-bound, not FLOP-bound.",
-        "The machine is shared: absolute numbers move with its load; the ratios, timed interleaved, are steadier.",
+        "The machine is shared: absolute numbers move with its load; alternating the workers keeps the ratios steadier.",
         "",
     ]
     return "\n".join(lines)
@@ -160,7 +190,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--no-write", action="store_true", help="print the table only")
     parser.add_argument("--repeat-scale", type=float, default=1.0, help="scale the number of timed repeats")
+    parser.add_argument("--worker", choices=("ours", "smplx"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.worker:
+        bl.emit_result(worker(args.worker, args.repeat_scale))
+        return 0
     table, _ = run(args.repeat_scale)
     print()
     print(table)

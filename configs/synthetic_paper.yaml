@@ -5,8 +5,11 @@
 #   egohmr train --config synthetic_paper --workdir runs/synthetic_paper
 base: egopw
 synth:
+  # Many subjects in short clips (synthetic_tiny measured why: with 8 subjects in 20-frame clips
+  # a network learns the training subjects, not the task).
   seed: 0
-  subjects_train: 16
+  subjects_train: 64
+  seq_len: 5
   subjects_val: 2
   subjects_test: 4
   frames_train: 20000

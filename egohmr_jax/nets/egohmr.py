@@ -22,6 +22,7 @@ SMPL order instead; the weights are learned, so only the documentation differs.)
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from typing import Any, Callable, Optional
 
 import flax.linen as nn
@@ -49,8 +50,9 @@ class ModelConfig:
 
     Encoders: ResNet ``encoder_stage_sizes`` / ``encoder_width`` (ResNet-50: (3, 4, 6, 3), 64),
     features 32 * width; ``encoder_dtype`` is the compute dtype ("float32" | "bfloat16");
-    ``encoder_conv`` how convolutions are computed ("xla" | "matmul" | "matmul1x1", see
-    nets.resnet.ResNet.conv_impl: the same function and parameters, a different speed).
+    ``encoder_conv`` how convolutions are computed ("matmul1x1" | "xla" | "matmul", see
+    nets.resnet.ResNet.conv_impl: the same function and parameters; "matmul1x1" trains
+    ResNet-50 1.5x faster than "xla" on CPU, docs/benchmarks.md).
     Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
     (must equal their sum, 2048), sinusoid of ``time_embed`` channels through ``time_hidden``,
     ``num_stages`` residual blocks with ``norm`` ("group" | "batch" | "none"), ``num_groups``,
@@ -73,7 +75,7 @@ class ModelConfig:
     encoder_stage_sizes: tuple[int, ...] = (3, 4, 6, 3)
     encoder_width: int = 64
     encoder_dtype: str = "float32"
-    encoder_conv: str = "xla"
+    encoder_conv: str = "matmul1x1"
 
     pose_proj: int = 512
     feature_proj: int = 1024
@@ -215,19 +217,20 @@ def blend_lower_body(pose6d_full: jax.Array, pose6d_local: jax.Array, weights: j
 
 
 class EgoHMR(nn.Module):
-    """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``) must accept
-    ``(stage_sizes=, width=, dtype=)`` (and ``conv_impl=`` when ``cfg.encoder_conv`` is not
-    "xla") and map (B, H, W, 3) to (B, cfg.feature_dim)."""
+    """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``, built with
+    ``conv_impl=cfg.encoder_conv``) must accept ``(stage_sizes=, width=, dtype=)`` and map
+    (B, H, W, 3) to (B, cfg.feature_dim)."""
 
     cfg: ModelConfig
     encoder_cls: Optional[Callable[..., nn.Module]] = None
 
     def setup(self):
         cfg = self.cfg
-        encoder = self.encoder_cls or ResNet
         enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=_DTYPES[cfg.encoder_dtype])
-        if cfg.encoder_conv != "xla":
-            enc_kwargs["conv_impl"] = cfg.encoder_conv
+        if self.encoder_cls is None:
+            encoder = partial(ResNet, conv_impl=cfg.encoder_conv)
+        else:
+            encoder = self.encoder_cls
         self.encoder_full = encoder(**enc_kwargs)
         if cfg.use_local_branch:
             self.encoder_local = encoder(**enc_kwargs)

@@ -49,6 +49,7 @@ __all__ = [
 #: Larger batches run as a loop over chunks of this many bodies, so that the per-body
 #: temporaries (about 0.5 MB each in float32) stay in cache; measured faster at 1024.
 BATCH_CHUNK = 128
+FK_JUMP_MAX_BATCH = 8
 #: Accepted values of the ``rotation`` argument of :func:`forward`.
 ROTATION_FORMATS = ("matrix", "axis_angle", "rot6d")
 _ROOT_SENTINELS = (-1, 4294967295)
@@ -406,15 +407,48 @@ def _matmul3(a, b):
 
 
 def _kinematics(parents, levels, rots, rest_joints):
-    """Forward kinematics by tree level.
+    """World rotations (N, J, 3, 3) and joint positions (N, J, 3) from local rotations (N, J, 3, 3)
+    and rest joints (N, J, 3).
+
+    Up to FK_JUMP_MAX_BATCH bodies the cost is per-operation overhead, so pointer jumping (4
+    rounds over all joints for SMPL's depth 9) beats the 8 level steps; above it the level
+    steps do fewer FLOPs and win (bin/bench_smpl.py).
+    """
+    if rots.shape[0] <= FK_JUMP_MAX_BATCH:
+        return _kinematics_by_jumping(parents, rots, rest_joints)
+    return _kinematics_by_level(parents, levels, rots, rest_joints)
+
+
+def _local_translations(parents, rest_joints):
+    parents_np = np.asarray(parents)
+    return rest_joints - rest_joints[:, np.maximum(parents_np, 0)] * (parents_np >= 0)[None, :, None]
+
+
+def _kinematics_by_jumping(parents, rots, rest_joints):
+    """Forward kinematics by pointer jumping: every joint composes with its current ancestor's
+    transform and then points at that ancestor's ancestor, ceil(log2(depth)) rounds in all."""
+    num_joints, n = len(parents), rots.shape[0]
+    identity_slot = num_joints  # the root's ancestor: an identity transform
+    ancestor = np.asarray([identity_slot if p < 0 else p for p in parents] + [identity_slot])
+    rot_acc = jnp.concatenate([rots, jnp.broadcast_to(jnp.eye(3, dtype=rots.dtype), (n, 1, 3, 3))], axis=1)
+    pos_acc = jnp.concatenate([_local_translations(parents, rest_joints), jnp.zeros((n, 1, 3), rots.dtype)], axis=1)
+    while np.any(ancestor[:num_joints] != identity_slot):
+        parent_rot, parent_pos = rot_acc[:, ancestor], pos_acc[:, ancestor]
+        pos_acc = _matmul3(parent_rot, pos_acc[..., None])[..., 0] + parent_pos
+        rot_acc = _matmul3(parent_rot, rot_acc)
+        ancestor = ancestor[ancestor]
+    return rot_acc[:, :num_joints], pos_acc[:, :num_joints]
+
+
+def _kinematics_by_level(parents, levels, rots, rest_joints):
+    """Forward kinematics by tree level: one batched composition per depth (8 for SMPL).
 
     Args:
       rots: (N, J, 3, 3) local rotations; rest_joints: (N, J, 3).
     Returns:
       world rotations (N, J, 3, 3) and world joint positions (N, J, 3).
     """
-    parents_np = np.asarray(parents)
-    local_t = rest_joints - rest_joints[:, np.maximum(parents_np, 0)] * (parents_np >= 0)[None, :, None]
+    local_t = _local_translations(parents, rest_joints)
     level_rot = [rots[:, levels[0]]]
     level_pos = [local_t[:, levels[0]]]
     for depth in range(1, len(levels)):

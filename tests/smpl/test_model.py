@@ -108,6 +108,26 @@ def test_matches_independent_naive_lbs(max_influences):
             np.testing.assert_allclose(np.asarray(out.joint_transforms[i, :, :3, 3]), joints, atol=1e-10)
 
 
+@pytest.mark.parametrize("batch", [1, 12])
+def test_small_and_large_batch_code_paths_match_naive_lbs(batch):
+    # Batch 1 takes the matrix-vector blend shapes and pointer-jumping kinematics, batch 12
+    # the matrix-product blends and the level-by-level kinematics (smpl/model.py).
+    from egohmr_jax.smpl import model as model_module
+
+    assert (batch <= model_module.FK_JUMP_MAX_BATCH) == (batch == 1)
+    arrays = _arrays()
+    rng = np.random.default_rng(5)
+    body, root, _ = _random_pose(rng, (batch,), dtype=np.float64)
+    betas = rng.normal(size=(batch, 10))
+    with jax.enable_x64(True):
+        out = jax.jit(lambda m, *a: forward(m, *a))(model_from_arrays(arrays, dtype=np.float64), betas, body, root)
+        joints_only = jax.jit(lambda m, *a: smpl.forward_joints(m, *a))(model_from_arrays(arrays, dtype=np.float64), betas, body, root)
+    for i in range(batch):
+        verts, joints = _naive_lbs(arrays, betas[i], np.concatenate([root[i][None], body[i]], axis=0), np.zeros(3))
+        np.testing.assert_allclose(np.asarray(out.vertices[i]), verts, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(joints_only[i]), joints, atol=1e-10)
+
+
 def test_chunked_large_batch_equals_unchunked(model, monkeypatch):
     from egohmr_jax.smpl import model as model_module
 
