@@ -234,8 +234,11 @@ def _restore_state(cfg, workdir, step: int | None = None):
     from egohmr_jax import train as train_mod
 
     model, disc = EgoHMR(cfg.model), Discriminator()
-    # Only the shapes matter here: the checkpoint holds the weights, so skip the pretrained file.
-    shapes_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, pretrained_encoder=None))
+    # Only the shapes matter here: the checkpoint holds the weights, so skip the pretrained file,
+    # and any decay length builds the same optimizer state (an epoch-based run has none yet).
+    t = cfg.train
+    decay = t.lr_decay_steps or t.num_steps or t.warmup_steps + 1
+    shapes_cfg = dataclasses.replace(cfg, train=dataclasses.replace(t, pretrained_encoder=None, lr_decay_steps=decay))
     target = jax.eval_shape(
         lambda k: train_mod.create_train_state(shapes_cfg, model, disc, k),
         jax.random.key_data(jax.random.key(0)))

@@ -730,9 +730,11 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
                          f"{mesh.size} devices of the mesh")
     train_source = make_source(cfg.data, cfg.data.train_split)
     num_steps = total_steps(cfg, len(train_source))
+    # The optimizers' copy of the config knows the run length (an epoch-based run learns it only
+    # here), so a cosine schedule decays over all of it; config.yaml keeps what the user wrote.
+    opt_cfg = cfg
     if cfg.train.lr_schedule != "constant" and cfg.train.lr_decay_steps is None:
-        # An epoch-based run learns its length only here; the schedule decays over all of it.
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr_decay_steps=num_steps))
+        opt_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, lr_decay_steps=num_steps))
     model = EgoHMR(cfg.model)
     disc = Discriminator()
     body_model = _body_for_loss(cfg)
@@ -747,7 +749,7 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
 
     base_key = jax.random.key(cfg.train.seed)
     _, mean_betas_train = weak_label_arrays(train_source, max_records=20000)
-    state = create_train_state(cfg, model, disc, base_key, mean_betas=mean_betas_train.mean(0))
+    state = create_train_state(opt_cfg, model, disc, base_key, mean_betas=mean_betas_train.mean(0))
     state = replicate(state, mesh)
     loader = _make_train_loader(cfg, train_source)
     it = iter(loader)
@@ -759,7 +761,7 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
             state = replicate(state, mesh)
             if data_state is not None:
                 it.set_state(data_state)
-    step_fn = make_train_step(cfg, model, disc, mesh=mesh, body_model=body_model)
+    step_fn = make_train_step(opt_cfg, model, disc, mesh=mesh, body_model=body_model)
 
     val_source = None
     if cfg.train.val_every and cfg.data.val_split:
