@@ -83,7 +83,6 @@ def _inputs(batch: int):
 def worker(library: str, repeat_scale: float) -> dict:
     """Seconds per call of each measured function at each batch: {fn: {batch: [block means]}}."""
     path = _model_file(Path(tempfile.mkdtemp(prefix="bench_smpl_")))
-    out = {}
     if library == "ours":
         model = smpl.load(path)
         full = jax.jit(lambda m, b, p, g: smpl.forward(m, b, p, g))
@@ -123,8 +122,8 @@ def run(repeat_scale: float = 1.0, rounds: int = 2) -> tuple[str, dict]:
             for name, per_batch in res.items():
                 for batch, times in per_batch.items():
                     samples.setdefault(int(batch), {}).setdefault(name, []).extend(times)
-    results = {batch: {name: float(np.median(t)) for name, t in sorted(d.items(), key=lambda kv: ("full", "joints", "smplx").index(kv[0]))}
-               for batch, d in sorted(samples.items())}
+    results = {batch: {name: float(np.median(samples[batch][name])) for name in ("full", "joints", "smplx")}
+               for batch in sorted(samples)}
     for batch, r in results.items():
         print(f"batch {batch}: " + ", ".join(f"{k} {batch / v:,.0f}/s" for k, v in r.items()), flush=True)
     peak = _matmul_peak()
