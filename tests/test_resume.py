@@ -22,16 +22,20 @@ def _restore(run, cfg):
         manager.close()
 
 
-def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path):  # noqa: F811
+# The cosine case fixes lr_decay_steps: by default the schedule spans the run's num_steps,
+# which differs between the k-step first half and the 2k-step whole.
+@pytest.mark.parametrize("schedule", [{}, {"lr_schedule": "cosine", "warmup_steps": 1, "lr_decay_steps": 4}],
+                         ids=["constant", "cosine"])
+def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, schedule):  # noqa: F811
     k = 2
-    straight = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True),
+    straight = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **schedule),
                                tmp_path / "straight", progress=False)
-    train_mod.train(tiny_cfg(num_steps=k, async_checkpoint=True), tmp_path / "split",
+    train_mod.train(tiny_cfg(num_steps=k, async_checkpoint=True, **schedule), tmp_path / "split",
                     progress=False)
-    resumed = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True),
+    resumed = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **schedule),
                               tmp_path / "split", resume=True, progress=False)
     assert straight["steps"] == resumed["steps"] == 2 * k and resumed["start_step"] == k
-    cfg = tiny_cfg()
+    cfg = tiny_cfg(**schedule)
     a, data_a, step_a = _restore(tmp_path / "straight", cfg)
     b, data_b, step_b = _restore(tmp_path / "split", cfg)
     assert step_a == step_b == 2 * k
