@@ -3,7 +3,7 @@
 
 Each variant runs in its own worker process (XLA flags are read once per process):
 
-- ``default``: ``egohmr_jax.nets.resnet.ResNet`` as shipped, no XLA flags;
+- ``xla``: ``ResNet(conv_impl="xla")``, lax convolutions, no XLA flags;
 - ``xnnpack``: the same with XLA_FLAGS=--xla_cpu_use_xnnpack=true;
 - ``matmul1x1`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1 convolutions, or every
   convolution (im2col), computed as plain matmuls; same parameters and function;
@@ -14,8 +14,8 @@ Each variant runs in its own worker process (XLA flags are read once per process
 Train step = BatchNorm in training mode, loss mean(features^2), gradients, SGD update (the
 optimiser is not the point here). Forward = eval mode.
 
-    python bin/bench_resnet.py                                  # default matmul1x1 matmul torch
-    python bin/bench_resnet.py --variants default bf16 torch torch_bf16
+    python bin/bench_resnet.py                                  # xla matmul1x1 matmul torch
+    python bin/bench_resnet.py --variants xla bf16 torch torch_bf16
     python bin/bench_resnet.py --size tiny --steps 1 --no-write
 
 Writes the "## ResNet-50 encoder" section of docs/benchmarks.md (``--no-write``: print only).
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "ResNet-50 encoder"
-JAX_VARIANTS = ("default", "xnnpack", "matmul1x1", "matmul", "bf16")
+JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul", "bf16")
 TORCH_VARIANTS = ("torch", "torch_cl", "torch_bf16")
 SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "tiny": ((1, 1, 1, 1), 16, 64)}  # tiny = synthetic_tiny
 
@@ -141,7 +141,7 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
         *bl.table(["variant", "forward img/s", "train img/s", "train CPU s/step", "forward vs torch", "train vs torch",
                    "train GFLOP/s", "peak RSS GiB"], rows),
         "",
-        "Variants: default = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
+        "Variants: xla = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
         "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul = `ResNet(conv_impl=...)`: the 1x1 convolutions /",
         "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params;",
         "torch_cl = channels_last; torch_bf16 = autocast bfloat16.",
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--variants", nargs="+", choices=JAX_VARIANTS + TORCH_VARIANTS,
-                        default=["default", "matmul1x1", "matmul", "torch"])
+                        default=["xla", "matmul1x1", "matmul", "torch"])
     parser.add_argument("--section", default=SECTION)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--worker", choices=("jax", "torch"), help=argparse.SUPPRESS)
