@@ -21,10 +21,8 @@ Writes the "## Train step" section of docs/benchmarks.md (``--no-write``: print 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -370,16 +368,6 @@ def worker_torch(args) -> dict:
     return dict(timing, flops=flops, peak_rss_gb=peak, params=int(params), threads=torch.get_num_threads())
 
 
-def run_worker(name: str, argv: list[str], env: dict | None = None) -> dict:
-    """Run this script as a worker process; its last 'RESULT {json}' line is the result."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", name, *argv]
-    proc = subprocess.run(cmd, env={**os.environ, **(env or {})}, stdout=subprocess.PIPE, text=True)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    if proc.returncode != 0 or not lines:
-        raise RuntimeError(f"worker {name} {' '.join(argv)} failed with exit code {proc.returncode}")
-    return json.loads(lines[-1][len("RESULT "):])
-
-
 # ============================================================================ report
 
 
@@ -460,7 +448,7 @@ def main(argv=None) -> int:
         if args.worker == "jax" and args.xla_xnnpack:
             bl.set_xla_flags(bl.XNNPACK_FLAG)
         result = (worker_jax if args.worker == "jax" else worker_torch)(args)
-        print("RESULT " + json.dumps(result), flush=True)
+        bl.emit_result(result)
         return 0
 
     load_start = bl.load_average()
@@ -474,7 +462,7 @@ def main(argv=None) -> int:
     for size in sizes:
         results[size] = {}
         for name, extra in (("jax", jax_extra), ("torch", torch_extra)):
-            res = run_worker(name, ["--size", size, *common, *extra])
+            res = bl.run_worker(__file__, name, ["--size", size, *common, *extra])
             results[size][name] = res
             print(f"{size:5s} {name:5s} {describe(res, args.batch)}", flush=True)
         print(f"{size:5s} JAX/PyTorch images/s: {results[size]['torch']['median'] / results[size]['jax']['median']:.2f}x",
