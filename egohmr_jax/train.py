@@ -314,9 +314,12 @@ def _memo(key, build):
 def _step_key(cfg):
     """The parts of the config a train step depends on."""
     t = cfg.train
-    return (cfg.model, cfg.loss, t.optimizer, t.learning_rate, t.lr_schedule, t.warmup_steps,
-            t.lr_decay_steps, t.num_steps, t.weight_decay, t.grad_clip, t.disc_learning_rate,
-            t.disc_weight_decay, t.disc_grad_clip, t.use_discriminator)
+    # The run length matters only to a decaying schedule; keying on it otherwise would compile
+    # a new step for every num_steps.
+    schedule = (t.lr_schedule,) if t.lr_schedule == "constant" else (
+        t.lr_schedule, t.warmup_steps, t.lr_decay_steps if t.lr_decay_steps is not None else t.num_steps)
+    return (cfg.model, cfg.loss, t.optimizer, t.learning_rate, schedule, t.weight_decay, t.grad_clip,
+            t.disc_learning_rate, t.disc_weight_decay, t.disc_grad_clip, t.use_discriminator)
 
 
 def _all_finite(tree) -> jax.Array:
