@@ -7,8 +7,10 @@ runs in its own worker process, alternately (ours, smplx, ours, smplx): in one p
 PyTorch's OpenMP workers keep spinning on both cores after each call and slow whatever runs
 next (a 45 us joints-only call measured 350 us right after an smplx call), and waking them
 after a pause slows smplx. Each worker times blocks of back-to-back calls in its own steady
-state; the table holds the median over blocks and workers.
-Prints a table and replaces the "## SMPL" section of docs/benchmarks.md.
+state; the table holds the median over blocks and workers. Each worker also times the pose
+blend alone (its library's matrix product of the pose feature with posedirs), a floor under
+any dense float32 forward, to show what the issue's speed targets would need.
+Prints the tables and replaces the "## SMPL" section of docs/benchmarks.md.
 
     python bin/bench_smpl.py                 # ~3 minutes on 2 cores
     python bin/bench_smpl.py --no-write      # print only
@@ -42,6 +44,7 @@ FLOP_PER_BODY = 15.5e6  # dense LBS: pose blend + skinning (FACTS.md)
 BATCHES = (1, 64, 1024)
 REPEATS = {1: 15, 64: 9, 1024: 4}  # timed blocks per worker
 CALLS = {1: 20, 64: 3, 1024: 1}  # back-to-back calls per timed block
+TARGETS = {1: 10, 64: 5, 1024: 5}  # issue 2: full forward at least this many times smplx
 
 
 def _time_block(fn, calls: int) -> float:
@@ -80,6 +83,10 @@ def _inputs(batch: int):
     return rng.normal(0, 1, (batch, 10)).astype(np.float32), mats
 
 
+def _pose_feature(mats: np.ndarray) -> np.ndarray:
+    return (mats[:, 1:] - np.eye(3, dtype=mats.dtype)).reshape(len(mats), -1)
+
+
 def worker(library: str, repeat_scale: float) -> dict:
     """Seconds per call of each measured function at each batch: {fn: {batch: [block means]}}."""
     path = _model_file(Path(tempfile.mkdtemp(prefix="bench_smpl_")))
@@ -88,29 +95,43 @@ def worker(library: str, repeat_scale: float) -> dict:
         full = jax.jit(lambda m, b, p, g: smpl.forward(m, b, p, g))
         joints_only = jax.jit(lambda m, b, p, g: smpl.forward_joints(m, b, p, g))
         fns = {"full": full, "joints": joints_only}
-        out = {name: {} for name in fns}
+        out = {name: {} for name in (*fns, "blend_jax")}
+        posedirs = model.posedirs.reshape(-1, model.posedirs.shape[-1])
+        # The pose blend alone, in the orientation our forward uses at each batch size.
+        blend_vector = jax.jit(lambda p, f: p @ f.T)
+        blend_matrix = jax.jit(lambda p, f: f @ p.T)
         for batch in BATCHES:
             betas, mats = _inputs(batch)
             args = (jnp.asarray(betas), jnp.asarray(mats[:, 1:]), jnp.asarray(mats[:, 0]))
             blocks = max(3, int(REPEATS[batch] * repeat_scale))
             for name, fn in fns.items():
                 out[name][batch] = _blocks(lambda: jax.block_until_ready(fn(model, *args)), CALLS[batch], blocks)
+            feature = jnp.asarray(_pose_feature(mats))
+            blend = blend_vector if batch == 1 else blend_matrix
+            out["blend_jax"][batch] = _blocks(lambda: jax.block_until_ready(blend(posedirs, feature)), CALLS[batch], blocks)
         return out
     import smplx
     import torch
 
     torch.set_num_threads(os.cpu_count() or 1)
     reference = smplx.SMPL(model_path=str(path), num_betas=10)
-    out = {"smplx": {}}
+    out = {"smplx": {}, "blend_torch": {}}
     for batch in BATCHES:
         betas, mats = _inputs(batch)
         t_betas, t_mats = torch.from_numpy(betas.copy()), torch.from_numpy(mats.copy())
+        t_feature = torch.from_numpy(_pose_feature(mats))
+        blocks = max(3, int(REPEATS[batch] * repeat_scale))
 
         def theirs():
             with torch.no_grad():
                 reference(betas=t_betas, body_pose=t_mats[:, 1:], global_orient=t_mats[:, :1], pose2rot=False)
 
-        out["smplx"][batch] = _blocks(theirs, CALLS[batch], max(3, int(REPEATS[batch] * repeat_scale)))
+        def their_blend():  # the product smplx's lbs runs for the pose blend
+            with torch.no_grad():
+                torch.matmul(t_feature, reference.posedirs)
+
+        out["smplx"][batch] = _blocks(theirs, CALLS[batch], blocks)
+        out["blend_torch"][batch] = _blocks(their_blend, CALLS[batch], blocks)
     return out
 
 
@@ -122,7 +143,7 @@ def run(repeat_scale: float = 1.0, rounds: int = 2) -> tuple[str, dict]:
             for name, per_batch in res.items():
                 for batch, times in per_batch.items():
                     samples.setdefault(int(batch), {}).setdefault(name, []).extend(times)
-    results = {batch: {name: float(np.median(samples[batch][name])) for name in ("full", "joints", "smplx")}
+    results = {batch: {name: float(np.median(times)) for name, times in samples[batch].items()}
                for batch in sorted(samples)}
     for batch, r in results.items():
         print(f"batch {batch}: " + ", ".join(f"{k} {batch / v:,.0f}/s" for k, v in r.items()), flush=True)
@@ -157,6 +178,23 @@ def _table(results: dict, peak: float) -> str:
         lines.append(
             f"| {batch} | {rate['full']:,.0f} | {rate['joints']:,.0f} | {rate['smplx']:,.0f} |"
             f" {r['smplx'] / r['full']:.1f}x | {r['full'] / r['joints']:.0f}x | {100 * rate['full'] / flop_bound:.0f}% |"
+        )
+    lines += [
+        "",
+        "The issue's targets against what the pose blend alone allows. Every dense float32 forward runs",
+        "`pose feature (N, 207) @ posedirs (207, 20670)` (a matrix-vector product at batch 1); the",
+        "fastest library's time for that one product is a floor under the full forward:",
+        "",
+        "| batch | target | needs (bodies/s) | pose blend alone: jax / torch (bodies/s) | ceiling: pose blend alone / smplx | pose blend alone, share of ours full |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for batch, r in results.items():
+        target = TARGETS[batch]
+        fastest = min(r["blend_jax"], r["blend_torch"])
+        lines.append(
+            f"| {batch} | {target}x smplx | {target * batch / r['smplx']:,.0f} |"
+            f" {batch / r['blend_jax']:,.0f} / {batch / r['blend_torch']:,.0f} |"
+            f" {r['smplx'] / fastest:.1f}x | {100 * fastest / r['full']:.0f}% |"
         )
     lines += [
         "",

@@ -46,9 +46,11 @@ __all__ = [
     "BATCH_CHUNK",
 ]
 
-#: Larger batches run as a loop over chunks of this many bodies, so that the per-body
-#: temporaries (about 0.5 MB each in float32) stay in cache; measured faster at 1024.
-BATCH_CHUNK = 128
+#: Larger batches run as a loop over chunks of this many bodies. The skinning blend of a
+#: chunk takes 330 KB per body: at 128 bodies (42 MB) the temporaries outgrow what the
+#: allocator recycles and arrive as fresh, page-faulting memory on every call; at batch 1024,
+#: 64 measured 9-15% faster than 128 and 32 no better than 128 (in-process A/B, float32).
+BATCH_CHUNK = 64
 FK_JUMP_MAX_BATCH = 8
 #: Accepted values of the ``rotation`` argument of :func:`forward`.
 ROTATION_FORMATS = ("matrix", "axis_angle", "rot6d")
