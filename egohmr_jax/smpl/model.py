@@ -16,8 +16,8 @@ Performance notes (measured by ``bin/bench_smpl.py``):
   and applies it elementwise in one fused loop. Gathering only the non-zero weights of
   each vertex (rigged meshes bind a vertex to a few joints) was measured slower than this
   dense product on CPU, so the weights are used dense.
-* Batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the per-body
-  temporaries in cache.
+* On CPU, batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the
+  per-body temporaries in cache; other platforms run the batch in one piece.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
 """
 
@@ -46,7 +46,7 @@ __all__ = [
     "BATCH_CHUNK",
 ]
 
-#: Larger batches run as a loop over chunks of this many bodies. The skinning blend of a
+#: Larger batches run on CPU as a loop over chunks of this many bodies. The skinning blend of a
 #: chunk takes 330 KB per body: at 128 bodies (42 MB) the temporaries outgrow what the
 #: allocator recycles and arrive as fresh, page-faulting memory on every call; at batch 1024,
 #: 64 measured 9-15% faster than 128 and 32 no better than 128 (in-process A/B, float32).
@@ -518,7 +518,12 @@ def forward(
     batch_shape, n, dtype, betas, rots, transl = _prepare(model, betas, body_pose, global_orient, transl, rotation)
     num_vertices, num_joints = model.num_vertices, model.num_joints
     if n > BATCH_CHUNK:
-        vertices, joints, transforms = _forward_chunked(model, dtype, betas, rots, transl)
+        # Chunks keep a CPU's caches warm; an accelerator gets the whole batch at once.
+        vertices, joints, transforms = jax.lax.platform_dependent(
+            model, betas, rots, transl,
+            cpu=lambda *a: _forward_chunked(a[0], dtype, *a[1:]),
+            default=lambda *a: _forward_flat(a[0], dtype, *a[1:]),
+        )
     else:
         vertices, joints, transforms = _forward_flat(model, dtype, betas, rots, transl)
     return SMPLOutput(

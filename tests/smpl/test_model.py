@@ -143,6 +143,17 @@ def test_chunked_large_batch_equals_unchunked(model, monkeypatch):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
 
 
+@pytest.mark.parametrize("platform, loops", [("cpu", True), ("cuda", False), ("tpu", False)])
+def test_only_cpu_lowers_a_large_batch_as_a_chunk_loop(model, monkeypatch, platform, loops):
+    from egohmr_jax.smpl import model as model_module
+
+    monkeypatch.setattr(model_module, "BATCH_CHUNK", 2)
+    body, root, _ = _random_pose(np.random.default_rng(3), (5,))
+    betas = np.zeros((5, 10), np.float32)
+    exported = jax.export.export(jax.jit(smpl.forward), platforms=[platform])(model, betas, body, root)
+    assert ("stablehlo.while" in exported.mlir_module()) == loops
+
+
 def test_global_orient_rotates_rigidly_about_the_root(model):
     rng = np.random.default_rng(4)
     body, _, _ = _random_pose(rng)
