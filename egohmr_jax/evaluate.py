@@ -172,7 +172,7 @@ def _accumulate(per_frame: dict, frame_info: dict, num_samples: int, feet: str) 
 def _score_source(cfg, source, predict, *, batch_size, num_samples, max_frames, seed, progress,
                   desc):
     """Run `predict(batch, key) -> (K, B, 15, 3)` over a source and build the report."""
-    from tqdm.auto import tqdm
+    from egohmr_jax.progress import bar as progress_bar
 
     if max_frames is not None:
         source = _Subset(source, max_frames)
@@ -181,8 +181,8 @@ def _score_source(cfg, source, predict, *, batch_size, num_samples, max_frames, 
     base = jax.random.key(seed)
     chunks, info = [], {"action": [], "subject": [], "index": []}
     total = -(-len(source) // batch_size)
-    for b, (batch, n) in enumerate(tqdm(_eval_batches(cfg, source, batch_size), total=total,
-                                        disable=not progress, desc=desc)):
+    for b, (batch, n) in enumerate(progress_bar(_eval_batches(cfg, source, batch_size), total=total,
+                                                disable=not progress, desc=desc)):
         has_gt = np.asarray(batch["has_gt"][:n], bool)
         if not has_gt.any():
             continue

@@ -31,8 +31,8 @@ import optax
 import orbax.checkpoint as ocp
 import yaml
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-from tqdm.auto import tqdm
 
+from egohmr_jax.progress import bar as progress_bar
 from egohmr_jax.smpl import rotations
 
 
@@ -774,8 +774,8 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
             warnings.warn(f"no validation split {cfg.data.val_split!r}: {err}")
 
     logger = _Logger(workdir, enabled=is_main)
-    bar = tqdm(total=num_steps, initial=start_step, disable=not (progress and is_main),
-               desc="train", dynamic_ncols=True)
+    bar = progress_bar(total=num_steps, initial=start_step, disable=not (progress and is_main),
+                       desc="train", dynamic_ncols=True)
     last, last_val = {}, None
     t_last, steps_since = time.time(), 0
     step = start_step
@@ -800,7 +800,7 @@ def train(cfg, workdir, *, resume: bool = False, progress: bool = True) -> dict:
                 logger.log(step, last)
                 bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in last.items()
                                  if k == "loss" or k.startswith("loss/") or k == "disc_loss"
-                                 or k == "steps_per_sec"})
+                                 or k == "steps_per_sec"}, refresh=False)
             if val_source is not None and (step % cfg.train.val_every == 0 or step == num_steps):
                 from egohmr_jax.evaluate import evaluate_variables
                 summary = evaluate_variables(

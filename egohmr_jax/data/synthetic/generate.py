@@ -537,7 +537,7 @@ def generate(
       min_frames_per_worker: sets with fewer frames than this per worker render in this
         process, since starting worker processes would cost more than they save.
     """
-    from tqdm.auto import tqdm
+    from egohmr_jax.progress import bar as progress_bar
 
     if model is None:
         model = default_model()
@@ -558,7 +558,7 @@ def generate(
             t1 = time.perf_counter()
             os.makedirs(os.path.join(out_dir, split, "images"), exist_ok=True)
             init = (cfg.to_dict(), faces, regions, os.fspath(out_dir))
-            bar = tqdm(total=len(jobs), desc=f"synth {split}", unit="frame", disable=not progress)
+            bar = progress_bar(total=len(jobs), desc=f"synth {split}", unit="frame", disable=not progress)
             if workers <= 1:
                 _worker_init(*init)
                 for job in jobs:
