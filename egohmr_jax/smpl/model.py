@@ -521,8 +521,8 @@ def forward(
         # Chunks keep a CPU's caches warm; an accelerator gets the whole batch at once.
         vertices, joints, transforms = jax.lax.platform_dependent(
             model, betas, rots, transl,
-            cpu=lambda *a: _forward_chunked(a[0], dtype, *a[1:]),
-            default=lambda *a: _forward_flat(a[0], dtype, *a[1:]),
+            cpu=lambda m, b, r, t: _forward_chunked(m, dtype, b, r, t),
+            default=lambda m, b, r, t: _forward_flat(m, dtype, b, r, t),
         )
     else:
         vertices, joints, transforms = _forward_flat(model, dtype, betas, rots, transl)
