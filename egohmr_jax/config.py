@@ -666,7 +666,7 @@ def validate(cfg: Config) -> Config:
     if schedule not in ("constant", "cosine"):
         problems.append(f"train.lr_schedule must be 'constant' or 'cosine', got {schedule!r}")
     elif schedule == "cosine":
-        decay = train.lr_decay_steps if train.lr_decay_steps is not None else train.num_steps
+        decay = train.decay_steps
         if decay is not None and decay <= train.warmup_steps:
             problems.append(f"train.warmup_steps={train.warmup_steps} must be below the cosine decay's "
                             f"{decay} steps (train.lr_decay_steps, else train.num_steps)")

@@ -74,6 +74,12 @@ class TrainConfig:
     # starts from ImageNet); None trains the encoders from scratch.
     pretrained_encoder: str | None = None
 
+    @property
+    def decay_steps(self) -> int | None:
+        """Steps the cosine schedule decays over: lr_decay_steps, else num_steps (None for an
+        epoch-based run, whose length train() learns from the dataset)."""
+        return self.lr_decay_steps if self.lr_decay_steps is not None else self.num_steps
+
 
 class NonFiniteLossError(RuntimeError):
     """Raised when too many train steps in a row produced a non-finite loss or gradient."""
@@ -144,10 +150,8 @@ def make_optimizer(name: str, learning_rate, weight_decay: float,
 
 def _optimizers(cfg):
     t = cfg.train
-    decay = t.lr_decay_steps if t.lr_decay_steps is not None else t.num_steps
-
     def rate(peak):
-        return learning_rate_schedule(peak, t.lr_schedule, t.warmup_steps, decay)
+        return learning_rate_schedule(peak, t.lr_schedule, t.warmup_steps, t.decay_steps)
 
     gen = make_optimizer(t.optimizer, rate(t.learning_rate), t.weight_decay, t.grad_clip)
     disc = make_optimizer(t.optimizer, rate(t.disc_learning_rate), t.disc_weight_decay,
@@ -316,8 +320,7 @@ def _step_key(cfg):
     t = cfg.train
     # The run length matters only to a decaying schedule; keying on it otherwise would compile
     # a new step for every num_steps.
-    schedule = (t.lr_schedule,) if t.lr_schedule == "constant" else (
-        t.lr_schedule, t.warmup_steps, t.lr_decay_steps if t.lr_decay_steps is not None else t.num_steps)
+    schedule = (t.lr_schedule,) if t.lr_schedule == "constant" else (t.lr_schedule, t.warmup_steps, t.decay_steps)
     return (cfg.model, cfg.loss, t.optimizer, t.learning_rate, schedule, t.weight_decay, t.grad_clip,
             t.disc_learning_rate, t.disc_weight_decay, t.disc_grad_clip, t.use_discriminator)
 
