@@ -1,0 +1,209 @@
+#!/usr/bin/env python
+"""The paper's ablation study (Tables I-II, lower part) on the synthetic benchmark, over seeds.
+
+Trains and evaluates every ablation config with each training seed through the ``egohmr``
+command, then writes the table of mean and standard deviation over seeds to docs/ablations.md.
+One seed cannot tell a 2 mm ablation effect from the seed's own noise; the table shows both.
+
+    python bin/ablations.py                          # 6 configs x 3 seeds, ~1 hour on 2 cores
+    python bin/ablations.py --seeds 0 --no-write     # one seed, print only
+    python bin/ablations.py --table-only             # re-make the table from finished runs
+
+Runs go to ``RUNS/seed<S>/<config>`` (default runs/ablations); a run whose evaluation report
+exists is not repeated, an interrupted one resumes. The synthetic set is rendered once into
+``--data`` (default data/synthetic_tiny) unless it is there already.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from egohmr_jax import evaluate as ev  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchlib import cpu_name  # noqa: E402
+
+#: The full model first: every other row is compared with it.
+CONFIGS = (
+    "synthetic_tiny",
+    "ablation_no_local",
+    "ablation_no_reweight",
+    "ablation_no_local_diffusion",
+    "ablation_no_param_loss",
+    "baseline_regression",
+)
+LABELS = {
+    "synthetic_tiny": "EgoHMR (full)",
+    "ablation_no_local": "w/o D_l (no zoom branch)",
+    "ablation_no_reweight": "w/o R (fixed w = 0.5)",
+    "ablation_no_local_diffusion": "w/o L_l^diff",
+    "ablation_no_param_loss": "w/o L^pm",
+    "baseline_regression": "direct regression",
+}
+SEEDS = (0, 1, 2)
+SPLIT = "test"
+
+
+def run_dir(runs: Path, seed: int, config: str) -> Path:
+    return runs / f"seed{seed}" / config
+
+
+#: The egohmr command of this checkout, run by the same interpreter.
+EGOHMR = (sys.executable, str(ROOT / "bin" / "egohmr"))
+
+
+def plan(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR) -> list[list[str]]:
+    """The commands still to run, in order: the synthetic set if missing, then per seed and
+    config a training (a resume where one was started) and an evaluation. ``overrides``
+    (KEY=VALUE) go to every new training."""
+    commands = []
+    if not (data / "train").is_dir():
+        commands.append([*egohmr, "synth", "--config", CONFIGS[0], "--out", str(data)])
+    for seed in seeds:
+        for config in configs:
+            workdir = run_dir(runs, seed, config)
+            if (workdir / f"eval_{SPLIT}.json").is_file():
+                continue
+            if (workdir / "config.yaml").is_file():
+                commands.append([*egohmr, "train", "--workdir", str(workdir), "--resume"])
+            else:
+                commands.append([*egohmr, "train", "--config", config, "--workdir", str(workdir),
+                                 "--set", f"train.seed={seed}", "--set", f"data.root={data}",
+                                 *(arg for kv in overrides for arg in ("--set", kv))])
+            commands.append([*egohmr, "evaluate", str(workdir), "--split", SPLIT])
+    return commands
+
+
+def _cell(values: list[float]) -> str:
+    """'mean ± sample standard deviation', or the value alone for one seed."""
+    mean = statistics.fmean(values)
+    return f"{mean:.1f} ± {statistics.stdev(values):.1f}" if len(values) > 1 else f"{mean:.1f}"
+
+
+def summarize(runs: Path, configs, seeds) -> dict:
+    """{config: {measure: [value per seed]}} from the runs' evaluation reports.
+
+    Raises FileNotFoundError naming the first report that is missing.
+    """
+    out = {}
+    for config in configs:
+        per = {"a": [], "b": [], "c": [], "mpjpe": [], "spread": [], "step": [], "samples": []}
+        for seed in seeds:
+            report = ev._load_report(run_dir(runs, seed, config), SPLIT)
+            prot = report["protocols"]
+            per["a"].append(prot["mean_of_samples"]["pa_mpjpe_mm"])
+            per["b"].append(prot["sample_mean"]["pa_mpjpe_mm"])
+            per["c"].append(prot["best_of_k"]["pa_mpjpe_mm"])
+            per["mpjpe"].append(report["summary"]["mpjpe_mm"])
+            per["spread"].append(report["summary"]["spread_mm"])
+            per["step"].append(report["step"])
+            per["samples"].append(report["num_samples"])
+            per["frames"] = report["num_frames"]
+        out[config] = per
+    return out
+
+
+def table(summary: dict) -> str:
+    """Markdown: mean ± standard deviation over seeds, and each row's change of PA-MPJPE (a)
+    from the full model with the per-seed differences (the seeds pair the runs' data order)."""
+    configs = list(summary)
+    base = summary[configs[0]]["a"]
+    lines = [
+        "| run | config | PA-MPJPE (a) | (b) | (c) | MPJPE (a) | spread | (a) - full, per seed |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for config in configs:
+        s = summary[config]
+        diffs = [x - y for x, y in zip(s["a"], base)]
+        change = "" if config == configs[0] else (
+            f"{statistics.fmean(diffs):+.1f} ({', '.join(f'{d:+.1f}' for d in diffs)})")
+        lines.append(
+            f"| {LABELS.get(config, config)} | `{config}` | {_cell(s['a'])} | {_cell(s['b'])} |"
+            f" {_cell(s['c'])} | {_cell(s['mpjpe'])} | {_cell(s['spread'])} | {change} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=()) -> str:
+    first = next(iter(summary.values()))
+    steps = sorted(set(first["step"]))
+    took = f", {minutes:.0f} minutes of training and evaluation" if minutes else ""
+    return "\n".join([
+        "# Ablations on the synthetic benchmark",
+        "",
+        f"`python bin/ablations.py`: each config of the paper's ablation study trained with seeds"
+        f" {', '.join(map(str, seeds))} (`train.seed`: initialisation and data order) on the synthetic set"
+        f" `{data}` (`egohmr synth --config synthetic_tiny`), {steps[0] if len(steps) == 1 else steps} steps each, then"
+        f" evaluated with K = {first['samples'][0]} samples per frame on its {first['frames']} test frames"
+        f" (subjects unseen in training; sampling seed fixed). PA-MPJPE and MPJPE in mm on the 15 Mo2Cap2 joints;"
+        f" mean ± standard deviation over the training seeds.",
+        "",
+        *([f"Overrides in every training: {', '.join(f'`{kv}`' for kv in overrides)}.", ""] if overrides else []),
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores{took}; {time.strftime('%Y-%m-%d', time.gmtime())}.",
+        "",
+        table(summary),
+        "(a) mean over the K samples (the paper's protocol), (b) the per-joint mean of the samples,"
+        " (c) best of K. Last column: PA-MPJPE (a) of the row minus that of the full model trained"
+        " with the same seed, mean and per seed; positive = worse than the full model.",
+        "",
+        "These are CPU-budget runs of the small demo model (`synthetic_tiny`, x0 prediction), not"
+        " the paper's setting: read a difference as real only where it exceeds the seed-to-seed"
+        " spread of the rows it compares. The paper's own ablations (Table I, EgoPW) are on real"
+        " data with the paper-size model.",
+        "",
+    ])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=Path, default=Path("runs/ablations"))
+    parser.add_argument("--data", type=Path, default=Path("data/synthetic_tiny"))
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS),
+                        help="the first is the reference row")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key in every training (repeatable)")
+    parser.add_argument("--table-only", action="store_true", help="only make the table from finished runs")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands still to run")
+    parser.add_argument("--no-write", action="store_true", help="print the table only")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "ablations.md")
+    args = parser.parse_args(argv)
+
+    commands = [] if args.table_only else plan(args.runs, args.data, args.configs, args.seeds, args.set)
+    if args.dry_run:
+        for command in commands:
+            print(" ".join(command))
+        return 0
+    start = time.perf_counter()
+    for i, command in enumerate(commands, 1):
+        print(f"[{i}/{len(commands)}] {' '.join(command)}", flush=True)
+        code = subprocess.run(command).returncode
+        if code:
+            print(f"ablations: exit status {code} from: {' '.join(command)}", file=sys.stderr)
+            return code
+    minutes = (time.perf_counter() - start) / 60 if commands else None
+    try:
+        summary = summarize(args.runs, args.configs, args.seeds)
+    except FileNotFoundError as err:
+        print(f"ablations: {err}", file=sys.stderr)
+        return 2
+    text = document(summary, args.seeds, args.data, minutes, args.set)
+    print(text)
+    if not args.no_write:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,79 @@
+"""bin/ablations.py: which runs it still starts, and the table it makes from their reports."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+_SCRIPT = Path(__file__).resolve().parents[1] / "bin" / "ablations.py"
+_spec = importlib.util.spec_from_file_location("ablations", _SCRIPT)
+ablations = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ablations)
+
+
+def _report(workdir: Path, a: float, b: float = 1.0, c: float = 0.5):
+    workdir.mkdir(parents=True, exist_ok=True)
+    report = {
+        "name": workdir.name, "split": "test", "step": 800, "seed": 0, "num_frames": 300,
+        "num_samples": 10,
+        "protocols": {"mean_of_samples": {"pa_mpjpe_mm": a}, "sample_mean": {"pa_mpjpe_mm": b},
+                      "best_of_k": {"pa_mpjpe_mm": c}},
+        "summary": {"pa_mpjpe_mm": a, "mpjpe_mm": 2 * a, "spread_mm": 3.0},
+    }
+    (workdir / "eval_test.json").write_text(json.dumps(report))
+
+
+def test_plan_renders_the_data_once_and_skips_finished_runs(tmp_path):
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    configs = ["synthetic_tiny", "ablation_no_local"]
+    fresh = ablations.plan(runs, data, configs, [0, 1], ["train.num_steps=5"], egohmr=("egohmr",))
+    assert fresh[0] == ["egohmr", "synth", "--config", "synthetic_tiny", "--out", str(data)]
+    trains = [c for c in fresh if c[1] == "train"]
+    assert len(trains) == 4 and sum(c[1] == "evaluate" for c in fresh) == 4
+    assert "train.seed=1" in trains[2] and f"data.root={data}" in trains[2]
+    assert trains[2][-2:] == ["--set", "train.num_steps=5"]
+
+    (data / "train").mkdir(parents=True)
+    _report(ablations.run_dir(runs, 0, "synthetic_tiny"), 80.0)
+    started = ablations.run_dir(runs, 1, "ablation_no_local")
+    started.mkdir(parents=True)
+    (started / "config.yaml").write_text("{}")
+    later = ablations.plan(runs, data, configs, [0, 1], egohmr=("egohmr",))
+    assert all(c[1] != "synth" for c in later)
+    assert len([c for c in later if c[1] == "train"]) == 3
+    assert ["egohmr", "train", "--workdir", str(started), "--resume"] in later
+
+
+def test_table_gives_mean_sd_and_paired_differences(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, (full, ablated) in enumerate([(80.0, 84.0), (82.0, 83.0)]):
+        _report(ablations.run_dir(runs, seed, "synthetic_tiny"), full)
+        _report(ablations.run_dir(runs, seed, "ablation_no_local"), ablated)
+    summary = ablations.summarize(runs, ["synthetic_tiny", "ablation_no_local"], [0, 1])
+    assert summary["ablation_no_local"]["a"] == [84.0, 83.0]
+    text = ablations.table(summary)
+    full_row, ablated_row = text.splitlines()[2:4]
+    assert "| 81.0 ± 1.4 |" in full_row and "| 162.0 ± 2.8 |" in full_row
+    assert full_row.endswith("|  |")
+    assert "+2.5 (+4.0, +1.0)" in ablated_row
+
+
+def test_missing_report_is_named(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    _report(ablations.run_dir(runs, 0, "synthetic_tiny"), 80.0)
+    with pytest.raises(FileNotFoundError, match="seed0/ablation_no_local not found"):
+        ablations.summarize(runs, ["synthetic_tiny", "ablation_no_local"], [0])
+    code = ablations.main(["--runs", str(runs), "--seeds", "0", "--table-only", "--no-write",
+                           "--configs", "synthetic_tiny", "ablation_no_local"])
+    assert code == 2 and "ablation_no_local" in capsys.readouterr().err
+
+
+def test_table_only_writes_the_document(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "ablations.md"
+    _report(ablations.run_dir(runs, 0, "synthetic_tiny"), 80.0)
+    code = ablations.main(["--runs", str(runs), "--seeds", "0", "--table-only", "--out", str(out),
+                           "--configs", "synthetic_tiny"])
+    assert code == 0
+    text = out.read_text()
+    assert text.startswith("# Ablations") and "| EgoHMR (full) | `synthetic_tiny` | 80.0 |" in text
