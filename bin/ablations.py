@@ -182,6 +182,8 @@ def main(argv=None) -> int:
     if args.dry_run:
         for command in commands:
             print(" ".join(command))
+        if not commands:
+            print("nothing to run: every report is there")
         return 0
     start = time.perf_counter()
     for i, command in enumerate(commands, 1):
