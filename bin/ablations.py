@@ -5,7 +5,7 @@ Trains and evaluates every ablation config with each training seed through the `
 command, then writes the table of mean and standard deviation over seeds to docs/ablations.md.
 One seed cannot tell a 2 mm ablation effect from the seed's own noise; the table shows both.
 
-    python bin/ablations.py                          # 6 configs x 3 seeds, ~1 hour on 2 cores
+    python bin/ablations.py                          # 6 configs x 3 seeds, ~45 minutes on 2 cores
     python bin/ablations.py --seeds 0 --no-write     # one seed, print only
     python bin/ablations.py --table-only             # re-make the table from finished runs
 
@@ -98,7 +98,7 @@ def summarize(runs: Path, configs, seeds) -> dict:
     for config in configs:
         per = {"a": [], "b": [], "c": [], "mpjpe": [], "spread": [], "step": [], "samples": []}
         for seed in seeds:
-            report = ev._load_report(run_dir(runs, seed, config), SPLIT)
+            report = ev.load_report(run_dir(runs, seed, config), SPLIT)
             prot = report["protocols"]
             per["a"].append(prot["mean_of_samples"]["pa_mpjpe_mm"])
             per["b"].append(prot["sample_mean"]["pa_mpjpe_mm"])

@@ -400,7 +400,8 @@ def mean_pose_baseline(cfg, workdir=None, *, split: str = "test", progress: bool
     return report
 
 
-def _load_report(path_or_dir, split: str) -> dict:
+def load_report(path_or_dir, split: str = "test") -> dict:
+    """The report `egohmr evaluate` wrote: a run directory's eval_<split>.json, or a .json path."""
     path = Path(path_or_dir)
     if path.is_dir():
         path = path / f"eval_{split}.json"
@@ -418,7 +419,7 @@ def compare(workdirs: Sequence, *, split: str = "test", names: Sequence[str] | N
     already loaded report dict. Columns: PA-MPJPE under the three protocols, MPJPE (a), the
     sample spread, then PA-MPJPE per action when the reports have actions.
     """
-    reports = [w if isinstance(w, dict) else _load_report(w, split) for w in workdirs]
+    reports = [w if isinstance(w, dict) else load_report(w, split) for w in workdirs]
     if names is not None:
         if len(names) != len(reports):
             raise ValueError(f"{len(names)} names for {len(reports)} runs")
