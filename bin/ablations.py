@@ -133,7 +133,44 @@ def table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=()) -> str:
+def plot(summary: dict, path: Path) -> None:
+    """PA-MPJPE (a) per config: each seed as a dot, the mean ± sd as a bar. Rows far above the
+    full model (over 1.5x) are drawn at the right edge with their mean written, so that the
+    few-mm differences of the others stay readable."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    configs = list(summary)
+    full = statistics.fmean(summary[configs[0]]["a"])
+    near = [v for c in configs for v in summary[c]["a"] if v <= 1.5 * full]
+    low, high = min(near), max(near)
+    pad = max(1.0, 0.15 * (high - low))
+    left, right = low - pad, high + 3 * pad
+    fig, ax = plt.subplots(figsize=(7, 0.45 * len(configs) + 1.2), dpi=120)
+    ax.axvline(full, color="#468", linewidth=0.8, linestyle="--")
+    for row, config in enumerate(configs):
+        values = summary[config]["a"]
+        mean = statistics.fmean(values)
+        sd = statistics.stdev(values) if len(values) > 1 else 0.0
+        if mean > right:
+            ax.annotate(f"{mean:.0f} ± {sd:.0f} →", (right - 0.2 * pad, row), ha="right", va="center", color="#a33")
+            continue
+        ax.errorbar(mean, row, xerr=sd, fmt="s", color="#468", capsize=4, markersize=6)
+        ax.plot(values, [row] * len(values), "o", color="black", markersize=3, alpha=0.6)
+    ax.set_xlim(left, right)
+    ax.set_yticks(range(len(configs)), [LABELS.get(c, c) for c in configs])
+    ax.invert_yaxis()
+    ax.set_xlabel("PA-MPJPE (a), mm: mean ± sd over seeds; dots: one per seed")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=(),
+             image: str | None = None) -> str:
     first = next(iter(summary.values()))
     steps = sorted(set(first["step"]))
     took = f", {minutes:.0f} minutes of training and evaluation" if minutes else ""
@@ -151,6 +188,7 @@ def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=
         f"Machine: {cpu_name()}, {os.cpu_count()} cores{took}; {time.strftime('%Y-%m-%d', time.gmtime())}.",
         "",
         table(summary),
+        *([f"![PA-MPJPE per ablation]({image})", ""] if image else []),
         "(a) mean over the K samples (the paper's protocol), (b) the per-joint mean of the samples,"
         " (c) best of K. Last column: PA-MPJPE (a) of the row minus that of the full model trained"
         " with the same seed, mean and per seed; positive = worse than the full model.",
@@ -198,12 +236,16 @@ def main(argv=None) -> int:
     except FileNotFoundError as err:
         print(f"ablations: {err}", file=sys.stderr)
         return 2
-    text = document(summary, args.seeds, args.data, minutes, args.set)
+    if args.no_write:
+        print(document(summary, args.seeds, args.data, minutes, args.set))
+        return 0
+    image = args.out.parent / "images" / f"{args.out.stem}.png"
+    plot(summary, image)
+    text = document(summary, args.seeds, args.data, minutes, args.set, image=f"images/{image.name}")
     print(text)
-    if not args.no_write:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
-        print(f"wrote {args.out}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(f"wrote {args.out} and {image}")
     return 0
 
 

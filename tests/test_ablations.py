@@ -71,9 +71,13 @@ def test_missing_report_is_named(tmp_path, capsys):
 
 def test_table_only_writes_the_document(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "ablations.md"
-    _report(ablations.run_dir(runs, 0, "synthetic_tiny"), 80.0)
-    code = ablations.main(["--runs", str(runs), "--seeds", "0", "--table-only", "--out", str(out),
-                           "--configs", "synthetic_tiny"])
+    for seed, (full, ablated) in enumerate([(80.0, 250.0), (81.0, 260.0)]):
+        _report(ablations.run_dir(runs, seed, "synthetic_tiny"), full)
+        _report(ablations.run_dir(runs, seed, "ablation_no_param_loss"), ablated)
+    code = ablations.main(["--runs", str(runs), "--seeds", "0", "1", "--table-only", "--out", str(out),
+                           "--configs", "synthetic_tiny", "ablation_no_param_loss"])
     assert code == 0
     text = out.read_text()
-    assert text.startswith("# Ablations") and "| EgoHMR (full) | `synthetic_tiny` | 80.0 |" in text
+    assert text.startswith("# Ablations") and "| EgoHMR (full) | `synthetic_tiny` | 80.5 ± 0.7 |" in text
+    assert "](images/ablations.png)" in text
+    assert (tmp_path / "images" / "ablations.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
