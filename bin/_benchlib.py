@@ -1,5 +1,5 @@
 """Shared helpers of the bin/bench_*.py scripts: machine and version info, median timing,
-peak resident memory, the float32 matmul peak, and replacing ONE "## <name>" section of
+peak resident memory, the float32 matmul peak, memory read bandwidth, and replacing ONE "## <name>" section of
 docs/benchmarks.md without touching the others.
 
 Scripts that want XLA flags must call :func:`set_xla_flags` before anything imports jax.
@@ -217,6 +217,49 @@ def torch_flops(fn: Callable[[], object]) -> float | None:
     with counter:
         fn()
     return float(counter.get_total_flops())
+
+
+# ----------------------------------------------------------------------------- memory bandwidth
+
+
+def last_level_cache_bytes() -> int | None:
+    """Size of CPU 0's largest cache (Linux sysfs), or None where unknown."""
+    sizes = []
+    for entry in Path("/sys/devices/system/cpu/cpu0/cache").glob("index*/size"):
+        try:
+            text = entry.read_text().strip().upper()
+        except OSError:
+            continue
+        scale = {"K": 2**10, "M": 2**20, "G": 2**30}.get(text[-1:], 1)
+        digits = text[:-1] if text[-1:] in "KMG" else text
+        if digits.isdigit():
+            sizes.append(int(digits) * scale)
+    return max(sizes) if sizes else None
+
+
+def read_bandwidth_gbs(nbytes: int, repeats: int = 5) -> dict:
+    """Best-of-repeats read bandwidth (GB/s, 1e9 bytes) of summing a float32 array of ``nbytes``.
+
+    Returns {'jax': jitted jnp.sum, 'numpy': np.sum, 'best': the larger, 'nbytes': the array
+    size}. Summing reads every byte once and writes nothing, so it streams at the read rate;
+    an array far larger than the last-level cache measures the memory's stream bandwidth, one
+    that fits in it the cache-resident read rate.
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    count = max(1, nbytes // 4)
+    host = np.ones(count, np.float32)
+    device = jnp.asarray(host)
+    total = jax.jit(jnp.sum)
+    jax.block_until_ready(total(device))
+    host.sum()
+    jax_best = min(time_calls(lambda: jax.block_until_ready(total(device)), repeats, warmup=0)["times"])
+    numpy_best = min(time_calls(lambda: host.sum(), repeats, warmup=0)["times"])
+    out = {"jax": 4 * count / jax_best / 1e9, "numpy": 4 * count / numpy_best / 1e9, "nbytes": 4 * count}
+    out["best"] = max(out["jax"], out["numpy"])
+    return out
 
 
 # ----------------------------------------------------------------------------- markdown

@@ -83,8 +83,10 @@ def plan(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR) ->
     return commands
 
 
-def _cell(values: list[float]) -> str:
-    """'mean ± sample standard deviation', or the value alone for one seed."""
+def _cell(values: list) -> str:
+    """'mean ± sample standard deviation', the value alone for one seed, '-' if any is missing."""
+    if any(v is None for v in values):
+        return "-"
     mean = statistics.fmean(values)
     return f"{mean:.1f} ± {statistics.stdev(values):.1f}" if len(values) > 1 else f"{mean:.1f}"
 
@@ -96,13 +98,15 @@ def summarize(runs: Path, configs, seeds) -> dict:
     """
     out = {}
     for config in configs:
-        per = {"a": [], "b": [], "c": [], "mpjpe": [], "spread": [], "step": [], "samples": []}
+        per = {"a": [], "b": [], "c": [], "lower": [], "mpjpe": [], "spread": [], "step": [], "samples": []}
         for seed in seeds:
             report = read_report(run_dir(runs, seed, config), SPLIT)
             prot = report["protocols"]
             per["a"].append(prot["mean_of_samples"]["pa_mpjpe_mm"])
             per["b"].append(prot["sample_mean"]["pa_mpjpe_mm"])
             per["c"].append(prot["best_of_k"]["pa_mpjpe_mm"])
+            # Reports made before evaluation split the body have no lower-body figure.
+            per["lower"].append(report.get("body_parts", {}).get("lower", {}).get("pa_mpjpe_mm"))
             per["mpjpe"].append(report["summary"]["mpjpe_mm"])
             per["spread"].append(report["summary"]["spread_mm"])
             per["step"].append(report["step"])
@@ -112,23 +116,31 @@ def summarize(runs: Path, configs, seeds) -> dict:
     return out
 
 
+def _paired(values: list, reference: list) -> str:
+    """Mean and per-seed differences from the reference row (the seeds pair the runs)."""
+    if any(v is None for v in values + reference):
+        return "-"
+    diffs = [x - y for x, y in zip(values, reference)]
+    return f"{statistics.fmean(diffs):+.1f} ({', '.join(f'{d:+.1f}' for d in diffs)})"
+
+
 def table(summary: dict) -> str:
     """Markdown: mean ± standard deviation over seeds, and each row's change of PA-MPJPE (a)
     from the full model with the per-seed differences (the seeds pair the runs' data order)."""
     configs = list(summary)
-    base = summary[configs[0]]["a"]
+    base = summary[configs[0]]
     lines = [
-        "| run | config | PA-MPJPE (a) | (b) | (c) | MPJPE (a) | spread | (a) - full, per seed |",
-        "|---|---|---:|---:|---:|---:|---:|---|",
+        "| run | config | PA-MPJPE (a) | (b) | (c) | PA lower body (a) | MPJPE (a) | spread"
+        " | (a) - full, per seed | lower (a) - full, per seed |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for config in configs:
         s = summary[config]
-        diffs = [x - y for x, y in zip(s["a"], base)]
-        change = "" if config == configs[0] else (
-            f"{statistics.fmean(diffs):+.1f} ({', '.join(f'{d:+.1f}' for d in diffs)})")
+        first = config == configs[0]
         lines.append(
             f"| {LABELS.get(config, config)} | `{config}` | {_cell(s['a'])} | {_cell(s['b'])} |"
-            f" {_cell(s['c'])} | {_cell(s['mpjpe'])} | {_cell(s['spread'])} | {change} |"
+            f" {_cell(s['c'])} | {_cell(s['lower'])} | {_cell(s['mpjpe'])} | {_cell(s['spread'])} |"
+            f" {'' if first else _paired(s['a'], base['a'])} | {'' if first else _paired(s['lower'], base['lower'])} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -190,8 +202,10 @@ def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=
         table(summary),
         *([f"![PA-MPJPE per ablation]({image})", ""] if image else []),
         "(a) mean over the K samples (the paper's protocol), (b) the per-joint mean of the samples,"
-        " (c) best of K. Last column: PA-MPJPE (a) of the row minus that of the full model trained"
-        " with the same seed, mean and per seed; positive = worse than the full model.",
+        " (c) best of K. PA lower body: the 8 Mo2Cap2 joints of the blended lower body (hips, knees,"
+        " ankles, feet) after the whole-body alignment. Last columns: PA-MPJPE (a), whole body and lower"
+        " body, of the row minus that of the full model trained with the same seed, mean and per seed;"
+        " positive = worse than the full model.",
         "",
         "These are CPU-budget runs of the small demo model (`synthetic_tiny`, x0 prediction), not"
         " the paper's setting: read a difference as real only where it exceeds the seed-to-seed"

@@ -11,6 +11,7 @@ runs the same network (no SMPL) for comparison. Random weights: speed does not d
     python bin/bench_eval.py                        # paper size
     python bin/bench_eval.py --size tiny --steps 2 --no-write
     python bin/bench_eval.py --xla-xnnpack
+    python bin/bench_eval.py --precision bfloat16   # train.compute_dtype=bfloat16 / torch autocast bf16
 
 Video prediction: frames/s of ``Predictor.stream`` over a decoded mp4 (OpenCV decode,
 preprocessing, network, K = --predict-samples, the arrays of predictions.npz; no rendering),
@@ -46,12 +47,12 @@ def worker_jax(args) -> dict:
 
     from egohmr_jax.body import joints15, load_body
     from egohmr_jax.data.transforms import preprocess_frame
-    from egohmr_jax.nets.egohmr import EgoHMR, init_variables, sample_poses
+    from egohmr_jax.nets.egohmr import COMPUTE_DTYPES, EgoHMR, build_model, init_variables, sample_poses
     from egohmr_jax.nets.resnet import ResNet
     from egohmr_jax.predict import Predictor
 
-    cfg = load_cfg(args.size)
-    model = EgoHMR(cfg.model)
+    cfg = with_precision(load_cfg(args.size), args.precision)
+    model = build_model(cfg)  # computes in train.compute_dtype, as a run's evaluation does
     variables = init_variables(model, jax.random.key(0), cfg.data.image_size, cfg.data.zoom_size)
     body = load_body(cfg.body)
     b = random_batch(cfg, args.batch)
@@ -74,7 +75,8 @@ def worker_jax(args) -> dict:
     for k in args.samples:
         timed(f"eval_k{k}", evaluate(k), variables, image, zoom, key)
 
-    encoder = ResNet(stage_sizes=cfg.model.encoder_stage_sizes, width=cfg.model.encoder_width)
+    encoder = ResNet(stage_sizes=cfg.model.encoder_stage_sizes, width=cfg.model.encoder_width,
+                     dtype=COMPUTE_DTYPES[cfg.train.compute_dtype])
     one = jnp.asarray(b["image"][:1])
     enc_vars = encoder.init(jax.random.key(2), one, train=False)
     timed("resnet_b1", lambda v, x: encoder.apply(v, x, train=False), enc_vars, one)
@@ -93,6 +95,13 @@ def worker_jax(args) -> dict:
         lambda: preprocess_frame(frame, image_size=data.image_size, zoom_size=data.zoom_size,
                                  zoom_fraction=data.zoom_fraction, normalize=data.normalize), args.steps, args.warmup)
     return out
+
+
+def with_precision(cfg, precision: str):
+    """``cfg`` with ``train.compute_dtype = precision``."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=precision))
 
 
 def worker_video(args) -> dict:
@@ -168,7 +177,8 @@ def worker_torch(args) -> dict:
         return pose, model.shape(full)
 
     out = {}
-    with torch.no_grad():
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.precision == "bfloat16")
+    with torch.no_grad(), autocast:
         out["encode"] = bl.time_calls(lambda: (model.encoder_full(image), model.encoder_local(zoom)), args.steps, args.warmup)
         for k in args.samples:
             out[f"eval_k{k}"] = bl.time_calls(lambda: evaluate(k), args.steps, args.warmup)
@@ -206,7 +216,10 @@ def report(res: dict, args, load_start: float, load_end: float) -> str:
         "`bin/bench_eval.py`: evaluation = `sample_poses` (encoders once per image, reverse chains",
         "vmapped over K) + SMPL joints of every sample, jitted as in `egohmr_jax.evaluate`; the PyTorch",
         "peer (bench_train.py's network, no SMPL) runs the same encoders once and the chains on K x B rows.",
-        f"Size {args.size} ({args.image_size} / {args.zoom_size} px), float32, random weights, median of {args.steps} runs",
+        f"Size {args.size} ({args.image_size} / {args.zoom_size} px), {args.precision} (JAX `train.compute_dtype`;",
+        "PyTorch float32 or autocast bf16), random weights; the denoisers' first layer multiplies the",
+        "condition and time projections once per image (`nets.mlp.SplitDense`); median of",
+        f"{args.steps} runs"
         f"after {args.warmup} warm-up.",
         "",
         bl.machine_line(load_start, load_end),
@@ -248,13 +261,18 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--samples", type=int, nargs="+", default=[1, 10], help="values of K (default 1 10)")
     parser.add_argument("--predict-samples", type=int, default=10)
+    parser.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                        help="train.compute_dtype of the JAX model (PyTorch: autocast bf16)")
     parser.add_argument("--video-frames", type=int, default=24, help="frames of the video benchmark")
     parser.add_argument("--video-batch", type=int, default=8, help="batch size of the batched video predict")
     parser.add_argument("--video-only", action="store_true",
                         help="only the video benchmark (JAX; no PyTorch needed), into its own section")
     parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
+    parser.add_argument("--no-video", action="store_true", help="skip the video rows (K ratio and latency only)")
     parser.add_argument("--section", default=SECTION)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="markdown file to write the section into instead of docs/benchmarks.md")
     parser.add_argument("--worker", choices=("jax", "torch", "video"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.xla_xnnpack:
@@ -267,9 +285,10 @@ def main(argv=None) -> int:
     argv_common = ["--size", args.size, "--steps", str(args.steps), "--warmup", str(args.warmup),
                    "--batch", str(args.batch), "--predict-samples", str(args.predict_samples),
                    "--samples", *map(str, args.samples), "--video-frames", str(args.video_frames),
-                   "--video-batch", str(args.video_batch)]
+                   "--video-batch", str(args.video_batch), "--precision", args.precision]
     res = {}
-    for name in (("video",) if args.video_only else ("jax", "torch", "video")):
+    workers = ("video",) if args.video_only else ("jax", "torch") if args.no_video else ("jax", "torch", "video")
+    for name in workers:
         t0 = time.perf_counter()
         res[name] = bl.run_worker(__file__, name, argv_common + (["--xla-xnnpack"] if args.xla_xnnpack else []))
         print(f"{name}: " + ", ".join(f"{k} {v['median'] * 1e3:.0f} ms" for k, v in res[name].items() if isinstance(v, dict))
@@ -280,10 +299,15 @@ def main(argv=None) -> int:
     args.image_size, args.zoom_size = cfg.data.image_size, cfg.data.zoom_size
     if args.video_only:
         text = video_report(res["video"], args, load_start, bl.load_average())
-        bl.publish(VIDEO_SECTION if args.section == SECTION else args.section, text, write=not args.no_write)
+        section = VIDEO_SECTION if args.section == SECTION else args.section
+        bl.publish(section, text, write=not args.no_write and args.out is None)
+        if args.out is not None and not args.no_write:
+            print(f"wrote the '{section}' section of {bl.write_section(section, text, args.out)}")
         return 0
     text = report(res, args, load_start, bl.load_average())
-    bl.publish(args.section, text, write=not args.no_write)
+    bl.publish(args.section, text, write=not args.no_write and args.out is None)
+    if args.out is not None and not args.no_write:
+        print(f"wrote the '{args.section}' section of {bl.write_section(args.section, text, args.out)}")
     return 0
 
 

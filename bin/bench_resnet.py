@@ -7,7 +7,9 @@ Each variant runs in its own worker process (XLA flags are read once per process
 - ``xnnpack``: the same with XLA_FLAGS=--xla_cpu_use_xnnpack=true;
 - ``matmul1x1`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1 convolutions, or every
   convolution (im2col), computed as plain matmuls; same parameters and function;
-- ``bf16``: bfloat16 compute with float32 parameters (AMX); compare with ``torch_bf16``;
+- ``bf16``: bfloat16 compute with float32 parameters, lax convolutions; ``bf16_matmul1x1`` /
+  ``bf16_matmul``: the same with the 1x1 / every convolution as ``nets.precision.mixed_matmul``
+  (bf16 x bf16 -> float32, what ``train.compute_dtype: bfloat16`` runs); compare with ``torch_bf16``;
 - ``torch``: the peer of bench_train.py (plain torch modules, NCHW); ``torch_cl``: channels_last;
   ``torch_bf16``: autocast bfloat16.
 
@@ -31,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "ResNet-50 encoder"
-JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul", "bf16")
+JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul", "bf16", "bf16_matmul1x1", "bf16_matmul")
 TORCH_VARIANTS = ("torch", "torch_cl", "torch_bf16")
 SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "tiny": ((1, 1, 1, 1), 16, 64)}  # tiny = synthetic_tiny
 
@@ -44,8 +46,9 @@ def worker_jax(args) -> dict:
     from egohmr_jax.nets.resnet import ResNet
 
     stages, width, size = SIZES[args.size]
-    dtype = jnp.bfloat16 if args.variant == "bf16" else jnp.float32
-    conv_impl = args.variant if args.variant in ("matmul1x1", "matmul") else "xla"
+    dtype = jnp.bfloat16 if args.variant.startswith("bf16") else jnp.float32
+    impl = args.variant.removeprefix("bf16_")
+    conv_impl = impl if impl in ("matmul1x1", "matmul") else "xla"
     model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl)
     x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (args.batch, size, size, 3)), jnp.float32)
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=False))(x)
@@ -142,7 +145,8 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
         "",
         "Variants: xla = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
         "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul = `ResNet(conv_impl=...)`: the 1x1 convolutions /",
-        "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params;",
+        "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params, lax",
+        "convolutions; bf16_matmul1x1 / bf16_matmul = bf16 with those convolutions as mixed_matmul;",
         "torch_cl = channels_last; torch_bf16 = autocast bfloat16.",
         "",
         f"Command: `{bl.command_line()}`",

@@ -9,11 +9,14 @@ benchmark) implements the same architecture, sizes, losses and optimisers with p
 modules (no torchvision). Same batch, same precision, same machine, same invocation; each
 framework runs in its own worker process so that peak resident memory is its own.
 
-    python bin/bench_train.py                       # paper + tiny, float32, batch 8
+    python bin/bench_train.py                       # paper + tiny, float32 and bfloat16, batch 8
     python bin/bench_train.py --size tiny --steps 2 --no-write
     python bin/bench_train.py --xla-xnnpack         # XLA_FLAGS=--xla_cpu_use_xnnpack=true
-    python bin/bench_train.py --bf16                # JAX bf16 encoders vs torch autocast bf16
+    python bin/bench_train.py --precisions bfloat16 # train.compute_dtype=bfloat16 vs torch autocast bf16
     python bin/bench_train.py --encoder-conv xla    # another model.encoder_conv (lever check)
+
+Each precision is a value of ``train.compute_dtype`` for JAX (bfloat16: mixed precision, see
+egohmr_jax.nets.precision) and, for the peer, float32 or ``torch.autocast("cpu", bfloat16)``.
 
 Writes the "## Train step" section of docs/benchmarks.md (``--no-write``: print only).
 """
@@ -30,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "Train step"
+PRECISIONS = ("float32", "bfloat16")
 LOWER_BODY_JOINTS = (0, 1, 4, 7, 10, 2, 5, 8, 11)
 
 
@@ -306,8 +310,7 @@ def worker_jax(args) -> dict:
     from egohmr_jax.train import create_train_state, make_train_step
 
     cfg = load_cfg(args.size)
-    if args.bf16:
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_dtype="bfloat16"))
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=args.precision))
     if args.encoder_conv:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_conv=args.encoder_conv))
     bl.reset_peak_rss()
@@ -360,7 +363,7 @@ def worker_torch(args) -> dict:
     model.train()
 
     def one():
-        torch_train_step(cfg, model, disc, gen_opt, disc_opt, batch, bf16=args.bf16)
+        torch_train_step(cfg, model, disc, gen_opt, disc_opt, batch, bf16=args.precision == "bfloat16")
 
     timing = bl.time_calls(one, args.steps, warmup=args.warmup)
     peak = bl.peak_rss_gb()
@@ -378,30 +381,42 @@ def describe(res: dict, batch: int) -> str:
 
 
 def report(results: dict, args, peak: dict, load_start: float, load_end: float) -> str:
-    precision = "bf16 (JAX: bf16 encoder compute, f32 params/heads; torch: autocast bf16)" if args.bf16 else "float32"
     rows = []
-    for size, r in results.items():
-        j, t = r["jax"], r["torch"]
-        ij, it = args.batch / j["median"], args.batch / t["median"]
-        flops = t["flops"] or j["flops"]
+    for (size, precision), r in results.items():
+        j, t = r["jax"], r.get("torch")
+        ij = args.batch / j["median"]
+        it = args.batch / t["median"] if t else None
+        flops = (t["flops"] if t else None) or j["flops"]
         gj = flops / j["median"] / 1e9 if flops else None
-        gt = flops / t["median"] / 1e9 if flops else None
+        gt = flops / t["median"] / 1e9 if flops and t else None
         rows.append([
-            size, bl.fmt(ij, 3), bl.fmt(it, 3), f"**{ij / it:.2f}x**",
-            f"{j['median']:.2f} / {t['median']:.2f}",
-            f"{j['cpu_median']:.2f} / {t['cpu_median']:.2f}",
-            f"{j['peak_rss_gb']:.2f} ({j.get('compile_peak_rss_gb', float('nan')):.2f}) / {t['peak_rss_gb']:.2f}",
+            size, precision, bl.fmt(ij, 3), bl.fmt(it, 3), f"**{ij / it:.2f}x**" if it else "-",
+            f"{j['median']:.2f} / {t['median']:.2f}" if t else f"{j['median']:.2f} / -",
+            f"{j['cpu_median']:.2f} / {t['cpu_median']:.2f}" if t else f"{j['cpu_median']:.2f} / -",
+            f"{j['peak_rss_gb']:.2f} ({j.get('compile_peak_rss_gb', float('nan')):.2f}) / "
+            + (f"{t['peak_rss_gb']:.2f}" if t else "-"),
             f"{bl.fmt(flops / 1e9 if flops else None, 1)} ({bl.fmt(j['flops'] / 1e9 if j['flops'] else None, 1)})",
             f"{bl.fmt(gj, 1)} / {bl.fmt(gt, 1)} ({bl.fmt(100 * gj / peak['jax'] if gj else None, 0)}% / "
             f"{bl.fmt(100 * gt / peak.get('torch', peak['jax']) if gt else None, 0)}%)",
             f"{j['compile_s']:.0f}",
         ])
+    fastest = []
+    for size in dict.fromkeys(size for size, _ in results):
+        mine = {p: args.batch / r["jax"]["median"] for (s_, p), r in results.items() if s_ == size}
+        peer = {p: args.batch / r["torch"]["median"] for (s_, p), r in results.items() if s_ == size and r.get("torch")}
+        if mine and peer:
+            pj, pt = max(mine, key=mine.get), max(peer, key=peer.get)
+            fastest.append(f"{size}: JAX {pj} {mine[pj]:.3f} img/s vs PyTorch {pt} {peer[pt]:.3f} img/s = "
+                           f"**{mine[pj] / peer[pt]:.2f}x**")
     lines = [
         "`bin/bench_train.py`: the full EgoHMR train step (both encoders, both noise losses, both",
         "differentiable reverse chains of T = 10, blend, shape head, all generator losses, AdamW with",
         "clipping, the discriminator update) against a PyTorch peer of the same network, losses and",
         "optimisers written in the script (plain torch modules, NCHW). Median of the timed steps after",
-        f"warm-up; each framework in its own worker process (peak RSS is its own). Batch {args.batch}, {precision},",
+        f"warm-up; each framework in its own worker process (peak RSS is its own). Batch {args.batch};",
+        "precision = `train.compute_dtype` for JAX (bfloat16: bf16 operands with float32 accumulation,",
+        "float32 params, optimiser state, BatchNorm statistics, heads and losses) and float32 or",
+        "`torch.autocast(\"cpu\", bfloat16)` for the peer;",
         f"{args.steps} timed steps after {args.warmup} warm-up; JAX encoder convolutions: "
         f"`model.encoder_conv={args.encoder_conv or load_cfg('paper').model.encoder_conv}`.",
         "",
@@ -409,11 +424,12 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
         f"Measured float32 matmul peak (2048^2): jax {peak['jax']:.0f} GFLOP/s, torch {peak.get('torch', float('nan')):.0f} GFLOP/s.",
         "",
         *bl.table(
-            ["size", "JAX img/s", "PyTorch img/s", "JAX / PyTorch", "s/step JAX / torch", "CPU s/step JAX / torch", "peak RSS GiB JAX (incl. compile) / torch",
-             "GFLOP/step torch count (XLA count)", "GFLOP/s JAX / torch (% of own matmul peak)", "JAX compile s"],
+            ["size", "precision", "JAX img/s", "PyTorch img/s", "JAX / PyTorch", "s/step JAX / torch", "CPU s/step JAX / torch", "peak RSS GiB JAX (incl. compile) / torch",
+             "GFLOP/step torch count (XLA count)", "GFLOP/s JAX / torch (% of own float32 matmul peak)", "JAX compile s"],
             rows,
         ),
         "",
+        *(["Fastest precision of each: " + "; ".join(fastest) + ".", ""] if fastest else []),
         "CPU s/step: process CPU seconds per step (both cores count), steadier than wall time when",
         "other jobs share the machine.",
         "Peak RSS: the worker process's resident high-water mark while stepping (JAX: reset after",
@@ -435,13 +451,19 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
-    parser.add_argument("--bf16", action="store_true", help="JAX bf16 encoders vs torch autocast bf16")
+    parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=list(PRECISIONS),
+                        help="train.compute_dtype values to run (torch: float32 / autocast bf16)")
+    parser.add_argument("--bf16", action="store_true", help="same as --precisions bfloat16")
+    parser.add_argument("--jax-only", action="store_true", help="skip the PyTorch peer (lever checks)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="float32", help=argparse.SUPPRESS)
     parser.add_argument("--encoder-conv", choices=("xla", "matmul", "matmul1x1"),
                         help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--no-donate", action="store_true", help="do not donate the train state (lever check)")
     parser.add_argument("--channels-last", action="store_true", help="torch peer in channels_last layout")
     parser.add_argument("--section", default=SECTION, help="docs/benchmarks.md section to replace")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="markdown file to write the section into instead of docs/benchmarks.md")
     parser.add_argument("--worker", choices=("jax", "torch"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
@@ -453,26 +475,31 @@ def main(argv=None) -> int:
         return 0
 
     load_start = bl.load_average()
+    precisions = ["bfloat16"] if args.bf16 else args.precisions
     common = ["--steps", str(args.steps), "--warmup", str(args.warmup), "--batch", str(args.batch)]
-    common += ["--bf16"] if args.bf16 else []
     jax_extra = (["--xla-xnnpack"] if args.xla_xnnpack else []) + (["--no-donate"] if args.no_donate else [])
     jax_extra += ["--encoder-conv", args.encoder_conv] if args.encoder_conv else []
     torch_extra = ["--channels-last"] if args.channels_last else []
     sizes = ("paper", "tiny") if args.size == "both" else (args.size,)
     results = {}
+    frameworks = (("jax", jax_extra),) + (() if args.jax_only else (("torch", torch_extra),))
     for size in sizes:
-        results[size] = {}
-        for name, extra in (("jax", jax_extra), ("torch", torch_extra)):
-            res = bl.run_worker(__file__, name, ["--size", size, *common, *extra])
-            results[size][name] = res
-            print(f"{size:5s} {name:5s} {describe(res, args.batch)}", flush=True)
-        print(f"{size:5s} JAX/PyTorch images/s: {results[size]['torch']['median'] / results[size]['jax']['median']:.2f}x",
-              flush=True)
+        for precision in precisions:
+            row = results[(size, precision)] = {}
+            for name, extra in frameworks:
+                res = bl.run_worker(__file__, name, ["--size", size, "--precision", precision, *common, *extra])
+                row[name] = res
+                print(f"{size:5s} {precision:8s} {name:5s} {describe(res, args.batch)}", flush=True)
+            if "torch" in row:
+                print(f"{size:5s} {precision:8s} JAX/PyTorch images/s: {row['torch']['median'] / row['jax']['median']:.2f}x",
+                      flush=True)
     if args.xla_xnnpack:
         bl.set_xla_flags(bl.XNNPACK_FLAG)
     peak = bl.matmul_peak_gflops()
     text = report(results, args, peak, load_start, bl.load_average())
-    bl.publish(args.section, text, write=not args.no_write)
+    bl.publish(args.section, text, write=not args.no_write and args.out is None)
+    if args.out is not None and not args.no_write:
+        print(f"wrote the '{args.section}' section of {bl.write_section(args.section, text, args.out)}")
     return 0
 
 

@@ -22,6 +22,7 @@ data:
   zoom_size: 56
   zoom_fraction: 0.5
   normalize: minmax
+  reduced_decode: true  # half-size JPEG decode: ~1.6x input frames/s, ~1 grey level (docs/benchmarks.md, Input pipeline)
   worker_count: 4
 model: {}               # the schema defaults are the paper-size model
 loss: {}                # the schema defaults are the authors' loss weights

@@ -33,7 +33,7 @@ import numpy as np
 from . import runs
 from .camera import camera_from_dict, camera_to_dict
 from .config import load_config, override, save_config
-from .nets.egohmr import EgoHMR
+from .nets.egohmr import build_model
 from .predict import Predictor, model_camera, neck_anchor
 
 __all__ = ["BUNDLE_FILE", "BUNDLE_FORMAT", "BUNDLE_VERSION", "export_bundle", "is_bundle",
@@ -148,7 +148,7 @@ def load_bundle(bundle: str | os.PathLike, *, smpl_path: str | os.PathLike | Non
     anchor = np.asarray(meta["neck_anchor"], np.float64)
     if anchor.shape != (3,):
         raise ValueError(f"{meta_path}: neck_anchor must be 3 numbers, got {meta['neck_anchor']!r}")
-    return {"cfg": cfg, "model": EgoHMR(cfg.model), "variables": variables, "camera": camera,
+    return {"cfg": cfg, "model": build_model(cfg), "variables": variables, "camera": camera,
             "anchor": anchor, "meta": meta}
 
 

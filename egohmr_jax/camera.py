@@ -21,6 +21,7 @@ polynomial and validation helpers, and a third model would add one class here.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 import os
@@ -37,6 +38,7 @@ __all__ = [
     "camera_from_dict",
     "camera_to_dict",
     "default_egocentric_ocam",
+    "egopw_camera",
     "load_camera",
 ]
 
@@ -380,6 +382,23 @@ def default_egocentric_ocam() -> OcamCamera:
 
     max_angle = math.radians(95.0)
     return OcamCamera.fit(1280, 1024, 646.3, 508.9, rho_of_angle, max_angle)
+
+
+#: The packaged real calibration: the EgoPW rig's OCamCalib file (its source is in
+#: docs/references.md; docs/calibrations/ocam_egopw.json is the same file).
+EGOPW_CALIBRATION = "calibrations/ocam_egopw.json"
+
+
+def egopw_camera() -> OcamCamera:
+    """The real EgoPW head-mounted fisheye (1280x1024, about 225 degrees inside its image
+    circle), read from the package data ``egohmr_jax/calibrations/ocam_egopw.json``."""
+    resource = importlib.resources.files("egohmr_jax").joinpath(EGOPW_CALIBRATION)
+    source = f"egohmr_jax/{EGOPW_CALIBRATION}"
+    try:
+        data = json.loads(resource.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:  # a broken install: the file is package data
+        raise CameraError(f"{source}: cannot read the packaged calibration ({err})") from None
+    return OcamCamera.from_egopw_dict(data, source)
 
 
 # --------------------------------------------------------------------------------------------

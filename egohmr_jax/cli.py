@@ -168,7 +168,10 @@ def cmd_evaluate(args) -> int:
         return 0
     if args.run is None:
         raise UsageError("give the run directory to evaluate (or --compare RUN...)")
-    cfg = read_config(args.run, args.set or ())
+    overrides = list(args.set or ())
+    if args.pck_threshold is not None:
+        overrides.append(f"eval.pck_threshold_mm={args.pck_threshold}")
+    cfg = read_config(args.run, overrides)
     report = ev.evaluate(cfg, args.run, split=args.split, num_samples=args.samples, seed=args.seed,
                          progress=not args.quiet)
     _say(report_markdown(report))
@@ -432,15 +435,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", formatter_class=_Formatter, help="K-sample PA-MPJPE evaluation",
                        description=textwrap.dedent("""\
         Evaluate a run's latest checkpoint as the paper does: K samples per frame, PA-MPJPE and
-        MPJPE in mm (mean over samples, error of the sample mean, best of K), per action and per
-        joint. Writes RUN/eval_SPLIT.md and .json. --compare prints several evaluated runs side
-        by side (the ablation table)."""))
+        MPJPE in mm (mean over samples, error of the sample mean, best of K), 3D PCK, per action,
+        per joint, lower and upper body, per joint by visibility (where the dataset records it)
+        and whether the samples' spread predicts the error. Writes RUN/eval_SPLIT.md and .json.
+        --compare prints several evaluated runs side by side (the ablation table)."""))
     p.add_argument("run", nargs="?", metavar="RUN", help="run directory to evaluate")
     p.add_argument("--compare", nargs="+", metavar="RUN", help="print evaluated runs side by side")
     p.add_argument("--split", default="test", help="split role or name (default: test)")
     p.add_argument("--samples", "-k", type=int, metavar="K", help="samples per frame (default: eval.num_samples)")
     p.add_argument("--seed", type=int, help="seed of the sample keys (default: eval.seed)")
     p.add_argument("--mean-pose", action="store_true", help="also score the mean-pose baseline")
+    p.add_argument("--pck-threshold", type=float, metavar="MM",
+                   help="3D PCK threshold in mm after PA alignment (default: eval.pck_threshold_mm, 150)")
     p.add_argument("--set", "-s", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key of the run's config (e.g. eval.feet=toes)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")

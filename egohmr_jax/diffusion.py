@@ -38,6 +38,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 SCHEDULE_KINDS = ("paper", "linear", "cosine")
@@ -50,16 +51,67 @@ class Schedule:
 
     betas: beta_t.  alphas: 1 - beta_t.  alpha_bars: prod_{s<=t} alpha_s.
     sigmas: std of the noise added by the reverse step t (see the module docstring).
+
+    The coefficients :func:`q_sample` and :func:`reverse_step` multiply by are precomputed in
+    float64 by :func:`make_schedule` and stored rounded once to the schedule's dtype, so the
+    samplers only gather and multiply. Forming ``1 - alpha_bar_t`` in float32 at run time
+    cancels: at t = 1 of the paper's schedule sqrt(1 - alpha_bar_1) and beta_1 / sqrt(1 -
+    alpha_bar_1) came out 8.3e-5 relative off, against 2.2e-8 stored (within half an ulp).
+
+    sqrt_alpha_bars: sqrt(alpha_bar_t).  sqrt_one_minus_alpha_bars: sqrt(1 - alpha_bar_t).
+    eps_coefs: beta_t / sqrt(1 - alpha_bar_t) (Eq. 5's noise coefficient).
+    recip_sqrt_alphas: 1 / sqrt(alpha_t).
+    recip_sqrt_alpha_bars: 1 / sqrt(alpha_bar_t); recipm1_sqrt_alpha_bars: sqrt(1 / alpha_bar_t - 1)
+    (the clean estimate z0_hat = recip_sqrt_alpha_bars z_t - recipm1_sqrt_alpha_bars eps).
+    posterior_coefs_z0, posterior_coefs_zt: the posterior mean of q(z_{t-1} | z_t, z0) is
+    posterior_coefs_z0 z0 + posterior_coefs_zt z_t, with sqrt(alpha_bar_{t-1}) beta_t /
+    (1 - alpha_bar_t) and sqrt(alpha_t) (1 - alpha_bar_{t-1}) / (1 - alpha_bar_t).
     """
 
     betas: jax.Array
     alphas: jax.Array
     alpha_bars: jax.Array
     sigmas: jax.Array
+    sqrt_alpha_bars: jax.Array
+    sqrt_one_minus_alpha_bars: jax.Array
+    eps_coefs: jax.Array
+    recip_sqrt_alphas: jax.Array
+    recip_sqrt_alpha_bars: jax.Array
+    recipm1_sqrt_alpha_bars: jax.Array
+    posterior_coefs_z0: jax.Array
+    posterior_coefs_zt: jax.Array
 
     @property
     def num_steps(self) -> int:
         return self.betas.shape[0]
+
+
+def schedule_coefficients_float64(betas, sigmas) -> dict[str, np.ndarray]:
+    """Every array of a :class:`Schedule` in float64 numpy from its betas and sigmas (T,).
+
+    What :func:`make_schedule` rounds once to the schedule's dtype and stores.
+    """
+    betas = np.asarray(betas, np.float64)
+    alphas = 1.0 - betas
+    alpha_bars = np.cumprod(alphas)
+    alpha_bars_prev = np.concatenate([[1.0], alpha_bars[:-1]])
+    # 1 - alpha_bar_t without cancellation: -expm1(sum log alpha_s).
+    one_minus_ab = -np.expm1(np.cumsum(np.log1p(-betas)))
+    one_minus_ab_prev = np.concatenate([[0.0], one_minus_ab[:-1]])
+    return {
+        "betas": betas,
+        "alphas": alphas,
+        "alpha_bars": alpha_bars,
+        "sigmas": np.asarray(sigmas, np.float64),
+        "sqrt_alpha_bars": np.sqrt(alpha_bars),
+        "sqrt_one_minus_alpha_bars": np.sqrt(one_minus_ab),
+        "eps_coefs": betas / np.sqrt(one_minus_ab),
+        "recip_sqrt_alphas": 1.0 / np.sqrt(alphas),
+        "recip_sqrt_alpha_bars": 1.0 / np.sqrt(alpha_bars),
+        "recipm1_sqrt_alpha_bars": np.sqrt(one_minus_ab / alpha_bars),
+        "posterior_coefs_z0": np.sqrt(alpha_bars_prev) * betas / one_minus_ab,
+        "posterior_coefs_zt": np.sqrt(alphas) * one_minus_ab_prev / one_minus_ab,
+    }
 
 
 def _cosine_betas(T: int, s: float, max_beta: float) -> list[float]:
@@ -90,8 +142,8 @@ def make_schedule(
       variance: "beta" | "posterior" | "authors"; see the module docstring.
       final_noise: add noise at the last reverse step t = 1 (Eq. 7: yes).
       dtype: float dtype of the arrays (float64 works when x64 is enabled).
-    Computed in float64 with numpy-free Python math and cast once, so float32 and float64
-    schedules agree to float32 precision.
+    Every coefficient is computed in float64 (numpy) and rounded once to `dtype`, so each
+    stored value is within half an ulp of its float64 value.
     """
     if kind not in SCHEDULE_KINDS:
         raise ValueError(f"unknown schedule kind {kind!r}; expected one of {SCHEDULE_KINDS}")
@@ -110,28 +162,22 @@ def make_schedule(
     else:
         betas = _cosine_betas(T, cosine_s, max_beta)
 
-    alphas = [1.0 - b for b in betas]
-    alpha_bars = []
-    running = 1.0
-    for a in alphas:
-        running *= a
-        alpha_bars.append(running)
-    alpha_bars_prev = [1.0] + alpha_bars[:-1]
-    posterior = [b * (1.0 - ap) / (1.0 - ab) for b, ap, ab in zip(betas, alpha_bars_prev, alpha_bars)]
+    betas = np.asarray(betas, np.float64)
+    one_minus_ab = -np.expm1(np.cumsum(np.log1p(-betas)))
+    one_minus_ab_prev = np.concatenate([[0.0], one_minus_ab[:-1]])
+    posterior = betas * one_minus_ab_prev / one_minus_ab
     if variance == "beta":
-        var = list(betas)
+        var = betas.copy()
     elif variance == "posterior":
         var = posterior
     else:
-        var = [posterior[1] if T > 1 else posterior[0]] + betas[1:]
-    sigmas = [math.sqrt(v) for v in var]
+        var = np.concatenate([posterior[1:2] if T > 1 else posterior[:1], betas[1:]])
+    sigmas = np.sqrt(var)
     if not final_noise:
         sigmas[0] = 0.0
-
-    def arr(x):
-        return jnp.asarray(x, dtype=dtype)
-
-    return Schedule(betas=arr(betas), alphas=arr(alphas), alpha_bars=arr(alpha_bars), sigmas=arr(sigmas))
+    coefs = schedule_coefficients_float64(betas, sigmas)
+    # Rounded by numpy (to nearest) before JAX sees the arrays.
+    return Schedule(**{name: jnp.asarray(value.astype(np.dtype(dtype))) for name, value in coefs.items()})
 
 
 def _at(values: jax.Array, t, like: jax.Array) -> jax.Array:
@@ -151,8 +197,16 @@ def q_sample(schedule: Schedule, z0: jax.Array, t, noise: jax.Array) -> jax.Arra
       noise: (..., D) standard normal.
     Returns: (..., D).
     """
-    ab = _at(schedule.alpha_bars, t, z0)
-    return jnp.sqrt(ab) * z0 + jnp.sqrt(1.0 - ab) * noise
+    return _at(schedule.sqrt_alpha_bars, t, z0) * z0 + _at(schedule.sqrt_one_minus_alpha_bars, t, z0) * noise
+
+
+def eps_from_x0(schedule: Schedule, z_t: jax.Array, t, x0: jax.Array) -> jax.Array:
+    """The noise that takes the clean latent x0 to z_t under q(z_t | z_0):
+    (z_t - sqrt(alpha_bar_t) x0) / sqrt(1 - alpha_bar_t), with the stored coefficients.
+
+    Args: z_t, x0: (..., D).  t: int step(s) in 1..T, shape () or z_t.shape[:-1].
+    """
+    return (z_t - _at(schedule.sqrt_alpha_bars, t, z_t) * x0) / _at(schedule.sqrt_one_minus_alpha_bars, t, z_t)
 
 
 def reverse_step(
@@ -161,13 +215,14 @@ def reverse_step(
     """One reverse step, Eq. 7: z_{t-1} = mu_theta(z_t, t) + sigma_t * noise.
 
     mu_theta = (z_t - beta_t / sqrt(1 - alpha_bar_t) * eps) / sqrt(1 - beta_t)   (Eq. 5)
-    and sigma_t = schedule.sigmas[t - 1] (sqrt(beta_t) for the paper's variance).
+    and sigma_t = schedule.sigmas[t - 1] (sqrt(beta_t) for the paper's variance). Every
+    coefficient is gathered from the schedule (precomputed in float64), none formed here.
 
     ``clip_denoised=c`` computes the same mean the way DDPM's reference code does, through
     the clean estimate z0_hat = (z_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t) and the
     posterior mean of q(z_{t-1} | z_t, z0_hat), with z0_hat clipped to [-c, c] first. Where
-    nothing is clipped the two forms are equal; with alpha_bar_t near 0 the clip stops the
-    1 / sqrt(alpha_bar_t) amplification of eps errors that makes an unclipped chain explode.
+    nothing is clipped the two forms are equal (in exact arithmetic); with alpha_bar_t near 0
+    the clip stops the 1 / sqrt(alpha_bar_t) amplification of eps errors that makes an unclipped chain explode.
     6D rotation entries lie in [-1, 1], so c = 1 is the natural bound for EgoHMR's latents.
 
     Args:
@@ -176,18 +231,13 @@ def reverse_step(
       clip_denoised: None (Eq. 7 as printed) or the bound c > 0.
     Returns: z_{t-1}, (..., D).
     """
-    beta = _at(schedule.betas, t, z_t)
-    alpha = _at(schedule.alphas, t, z_t)
-    alpha_bar = _at(schedule.alpha_bars, t, z_t)
     sigma = _at(schedule.sigmas, t, z_t)
     if clip_denoised is None:
-        mean = (z_t - beta / jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha)
+        mean = (z_t - _at(schedule.eps_coefs, t, z_t) * eps) * _at(schedule.recip_sqrt_alphas, t, z_t)
     else:
-        alpha_bar_prev = alpha_bar / alpha
-        z0_hat = jnp.clip((z_t - jnp.sqrt(1.0 - alpha_bar) * eps) / jnp.sqrt(alpha_bar), -clip_denoised, clip_denoised)
-        mean = (jnp.sqrt(alpha_bar_prev) * beta * z0_hat + jnp.sqrt(alpha) * (1.0 - alpha_bar_prev) * z_t) / (
-            1.0 - alpha_bar
-        )
+        z0_hat = _at(schedule.recip_sqrt_alpha_bars, t, z_t) * z_t - _at(schedule.recipm1_sqrt_alpha_bars, t, z_t) * eps
+        z0_hat = jnp.clip(z0_hat, -clip_denoised, clip_denoised)
+        mean = _at(schedule.posterior_coefs_z0, t, z_t) * z0_hat + _at(schedule.posterior_coefs_zt, t, z_t) * z_t
     return mean + sigma * noise
 
 

@@ -2,6 +2,7 @@
 
     paths = list_images("seq/imgs")       # img_2.jpg before img_10.jpg
     frame = read_image(paths[0])          # (H, W, 3) uint8 RGB
+    half = read_image(paths[0], min_short_side=384)  # decoded at half size if still >= 384 px
 
 Every reader and command goes through here, so that a folder means the same frames everywhere.
 """
@@ -72,8 +73,15 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
     return [folder / n for n in sorted(names, key=natural_key)]
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def read_image(path: str | os.PathLike, *, min_short_side: int | None = None) -> np.ndarray:
     """Decode an image file to (H, W, 3) uint8 RGB.
+
+    ``min_short_side=S`` decodes at half resolution (``cv2.IMREAD_REDUCED_COLOR_2``: a JPEG
+    is decoded by libjpeg's DCT scaling, about 3x cheaper for a 1280 x 1024 frame) when the
+    half-size frame's short side is still >= S, and at full resolution otherwise (the file is
+    then decoded twice; a frame that small is cheap). Callers that shrink the central square to
+    S px anyway (the training transform: 1024 -> 384) lose almost nothing (bin/bench_input.py
+    measures it). None (default) always decodes at full resolution.
 
     Raises BadImageError naming the file when it is missing (ImageNotFoundError), empty or
     cannot be decoded. Grey images are expanded to 3 channels and alpha is dropped, so every
@@ -85,6 +93,12 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     data = np.fromfile(path, dtype=np.uint8)
     if data.size == 0:
         raise BadImageError(path, "file is empty")
+    if min_short_side is not None:
+        if int(min_short_side) < 1:
+            raise ValueError(f"read_image: min_short_side must be a positive int, got {min_short_side!r}")
+        half = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2)  # BGR, 8 bit
+        if half is not None and min(half.shape[:2]) >= int(min_short_side):
+            return cv2.cvtColor(half, cv2.COLOR_BGR2RGB)
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if image is None:
         raise BadImageError(path, "cannot be decoded (corrupt or not an image)")

@@ -1,9 +1,11 @@
 """Joint-error metrics: MPJPE, PA-MPJPE (Umeyama similarity alignment), BA-MPJPE (bone
-lengths aligned, then Procrustes) and aggregation.
+lengths aligned, then Procrustes), 3D PCK and its AUC, and aggregation (per group, per joint,
+split by a per-joint mask, rank correlation, the most / least certain tenth).
 
-All functions take joint arrays of shape (..., J, 3) in any length unit and return errors in
-the same unit (the evaluation converts metres to mm only when it writes a report). Leading
-batch dimensions are arbitrary. They accept numpy or JAX arrays and are jittable.
+The error functions take joint arrays of shape (..., J, 3) in any length unit and return
+errors in the same unit (the evaluation converts metres to mm only when it writes a report).
+Leading batch dimensions are arbitrary. They accept numpy or JAX arrays and are jittable.
+The aggregation functions (`mean_by_group` and below) are numpy, on per-frame results.
 """
 
 from __future__ import annotations
@@ -126,6 +128,29 @@ def ba_mpjpe(pred, gt, parents: Sequence[int], reference=None):
     return ba_joint_errors(pred, gt, parents, reference).mean(axis=-1)
 
 
+def pck(errors, threshold):
+    """3D PCK: the percentage of joint errors strictly below `threshold` (same unit).
+
+    MPI-INF-3DHP's 3DPCK (Mehta et al. 2017) counts a joint as correct within 150 mm after
+    alignment; strictly below, so a threshold of 0 gives 0 even for a perfect prediction.
+    (..., J) errors -> (...,) percent (0-100). Jittable.
+    """
+    errors = jnp.asarray(errors)
+    return 100.0 * jnp.mean((errors < threshold).astype(jnp.result_type(errors, jnp.float32)),
+                            axis=-1)
+
+
+def pck_auc(errors, thresholds):
+    """Area under the PCK curve: the mean of `pck` over `thresholds` (1-D, same unit), percent.
+
+    With thresholds 0, 5, ..., 150 mm this is MPI-INF-3DHP's AUC. (..., J) -> (...,). Jittable.
+    """
+    errors = jnp.asarray(errors)
+    thresholds = jnp.asarray(thresholds, errors.dtype)
+    below = errors[..., None] < thresholds                       # (..., J, T)
+    return 100.0 * jnp.mean(below.astype(errors.dtype), axis=(-2, -1))
+
+
 def root_align(joints, root_indices: Sequence[int]):
     """Subtract the mean of the `root_indices` joints (e.g. both hips). (..., J, 3) -> same."""
     joints = jnp.asarray(joints)
@@ -177,3 +202,83 @@ def mean_per_joint(per_joint_values, joint_names: Sequence[str] | None = None) -
         raise ValueError(f"{len(joint_names)} joint names for {num_joints} joints")
     means = per_joint_values.mean(axis=0)
     return {name: float(m) for name, m in zip(joint_names, means)}
+
+
+def average_ranks(values) -> np.ndarray:
+    """Ranks 1..N of a 1-D array, tied values sharing the mean of their ranks (as
+    `scipy.stats.rankdata(method="average")`)."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1:
+        raise ValueError(f"average_ranks expects a 1-D array, got shape {values.shape}")
+    order = np.argsort(values, kind="stable")
+    sorted_values = values[order]
+    # Start of each run of equal values, and the run each sorted position belongs to.
+    starts = np.flatnonzero(np.r_[True, sorted_values[1:] != sorted_values[:-1]])
+    ends = np.r_[starts[1:], len(values)]
+    run_of = np.repeat(np.arange(len(starts)), ends - starts)
+    mean_rank = (starts + ends + 1) / 2.0     # mean of the 1-based ranks starts+1 .. ends
+    ranks = np.empty(len(values))
+    ranks[order] = mean_rank[run_of]
+    return ranks
+
+
+def spearman(x, y) -> float | None:
+    """Spearman rank correlation of two equal-length 1-D arrays (ties: average ranks).
+
+    The Pearson correlation of the average ranks. None when it is undefined: fewer than two
+    values, or either array constant (e.g. the spread of K = 1 samples, always zero).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"spearman expects two equal-length 1-D arrays, got {x.shape} and {y.shape}")
+    if len(x) < 2:
+        return None
+    rx = average_ranks(x) - (len(x) + 1) / 2.0
+    ry = average_ranks(y) - (len(y) + 1) / 2.0
+    denom = np.sqrt(np.sum(rx * rx) * np.sum(ry * ry))
+    if denom == 0:
+        return None
+    return float(np.clip(np.sum(rx * ry) / denom, -1.0, 1.0))
+
+
+def certainty_tenths(spread, error) -> dict:
+    """Mean error of the most certain and the least certain tenth of frames.
+
+    Frames are ordered by `spread` (N,) (ties keep frame order); the most certain tenth is the
+    max(1, N // 10) frames of smallest spread, the least certain the same number of largest.
+    Returns {"count": n per tenth, "certain": mean error, "uncertain": mean error}; the means
+    are None when N = 0.
+    """
+    spread = np.asarray(spread, dtype=np.float64)
+    error = np.asarray(error, dtype=np.float64)
+    if spread.shape != error.shape or spread.ndim != 1:
+        raise ValueError(f"certainty_tenths expects two equal-length 1-D arrays, got "
+                         f"{spread.shape} and {error.shape}")
+    if len(spread) == 0:
+        return {"count": 0, "certain": None, "uncertain": None}
+    count = max(1, len(spread) // 10)
+    order = np.argsort(spread, kind="stable")
+    return {"count": int(count), "certain": float(error[order[:count]].mean()),
+            "uncertain": float(error[order[-count:]].mean())}
+
+
+def split_per_joint(per_joint_values, mask, joint_names: Sequence[str] | None = None) -> dict:
+    """Per-joint means of (N, J) values over the frames where `mask` (N, J) is True and where
+    it is False: {joint: {"true": {"count", "mean"}, "false": {"count", "mean"}}}, a mean
+    None when its count is 0."""
+    values = np.asarray(per_joint_values, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    if values.ndim != 2 or mask.shape != values.shape:
+        raise ValueError(f"expected (N, J) values and an (N, J) mask, got {values.shape} and "
+                         f"{mask.shape}")
+    names = list(joint_names) if joint_names is not None else [str(j) for j in range(values.shape[1])]
+    if len(names) != values.shape[1]:
+        raise ValueError(f"{len(names)} joint names for {values.shape[1]} joints")
+    out = {}
+    for j, name in enumerate(names):
+        out[name] = {}
+        for label, sel in (("true", mask[:, j]), ("false", ~mask[:, j])):
+            n = int(sel.sum())
+            out[name][label] = {"count": n, "mean": float(values[sel, j].mean()) if n else None}
+    return out

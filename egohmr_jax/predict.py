@@ -31,7 +31,7 @@ import numpy as np
 
 from . import export, smpl
 from .body import joints15, load_body
-from .camera import camera_from_dict, default_egocentric_ocam
+from .camera import camera_from_dict, egopw_camera
 from .config import override
 from .data import make_source, transforms
 from .frames import FrameSequence
@@ -62,9 +62,10 @@ __all__ = [
 
 #: Fallback position (metres, camera frame) of the neck joint for a head-mounted,
 #: downward-looking fisheye, used to place predicted bodies when the run's data gives no
-#: ground truth to measure it from (see `neck_anchor`). The average of the synthetic rig
-#: (camera 13 cm in front of and 8 cm above the head joint, pitched down 55-75 degrees).
-DEFAULT_NECK_IN_CAMERA = (0.0, -0.14, 0.19)
+#: ground truth to measure it from (see `neck_anchor`): the mean over the training split of
+#: the synthetic cap-brim rig (`egohmr synth --config synthetic_tiny`, generator 2.0: -0.003,
+#: -0.238, 0.193 m, spread 2-4 cm per axis).
+DEFAULT_NECK_IN_CAMERA = (0.0, -0.24, 0.19)
 #: Mo2Cap2 index of the neck, the joint bodies are placed by.
 NECK_JOINT = 0
 
@@ -116,7 +117,7 @@ def _fit_camera_to_frame(camera, width: int, height: int):
 def model_camera(cfg, camera_file: str | os.PathLike | None = None):
     """The fisheye camera a run's frames come from, at its own size: ``camera_file`` (EgoPW
     calibration JSON or an egohmr camera dict), else the config's data.calibration, else a
-    synthetic set's meta.json, else a generic EgoPW-like lens."""
+    synthetic set's meta.json, else the real EgoPW rig's calibration (package data)."""
     path = camera_file or getattr(cfg.data, "calibration", None)
     if path:
         path = Path(path)
@@ -133,7 +134,7 @@ def model_camera(cfg, camera_file: str | os.PathLike | None = None):
             data = json.loads(meta.read_text())
             if "camera" in data:
                 return camera_from_dict(data["camera"], source=f"{meta}: camera")
-    return default_egocentric_ocam()
+    return egopw_camera()
 
 
 def camera_for(cfg, frame_shape: Sequence[int], camera_file: str | os.PathLike | None = None):

@@ -33,7 +33,7 @@ from egohmr_jax import config, data, runs, weights
 from egohmr_jax import evaluate as ev
 from egohmr_jax.data.pare import convert_pare
 from egohmr_jax.data.records import ACTIONS
-from egohmr_jax.nets.egohmr import EgoHMR
+from egohmr_jax.nets.egohmr import build_model
 from egohmr_jax.reports import format_mm
 from egohmr_jax.train import train
 
@@ -168,11 +168,11 @@ def reproduce(table: str, *, data_root, smpl_path, imagenet, workdir, overrides:
     train(cfg, run_dir, resume=runs.latest_step(run_dir) is not None, progress=progress)
 
     variables, step = runs.restore_variables(run_dir, cfg, cfg.eval.checkpoint_step)
-    models = {"Ours (this run)": EgoHMR(cfg.model)}
+    models = {"Ours (this run)": build_model(cfg)}
     if image_only:
         # The paper's image-only model: the zoom branch off, so w = 0 for every joint.
-        models["Ours, image only (w = 0, no zoom)"] = EgoHMR(
-            dataclasses.replace(cfg.model, use_local_branch=False))
+        models["Ours, image only (w = 0, no zoom)"] = build_model(
+            dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, use_local_branch=False)))
     rows, notes, paths = {}, [], {"train": run_dir}
     for label, dataset, required in TEST_SETS[table]:
         root = _dataset_root(data_root, dataset)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from egohmr_jax.config import Config, ConfigError, config_text, load_config, save_config
-from egohmr_jax.nets.egohmr import EgoHMR
+from egohmr_jax.nets.egohmr import EgoHMR, build_model
 from egohmr_jax.reports import report_markdown
 from egohmr_jax.smpl import rotations
 from egohmr_jax.smpl.skeletons import NUM_SMPL_JOINTS
@@ -141,11 +141,11 @@ def _variable_shapes(cfg: Config, model: EgoHMR) -> dict:
 
 
 def restore_variables(workdir, cfg: Config, step: int | None = None) -> tuple[dict, int]:
-    """(variables, step): the params, batch_stats and constants of EgoHMR(cfg.model) in the
+    """(variables, step): the params, batch_stats and constants of build_model(cfg) in the
     run's checkpoint `step` (default the newest readable one)."""
     if not (Path(workdir) / CHECKPOINT_DIR).is_dir():
         raise FileNotFoundError(f"no readable checkpoint in {Path(workdir) / CHECKPOINT_DIR}")
-    target = _variable_shapes(cfg, EgoHMR(cfg.model))
+    target = _variable_shapes(cfg, build_model(cfg))
     restore_args = ocp.checkpoint_utils.construct_restore_args(target)
     manager = checkpoint_manager(workdir, create=False)
 
@@ -171,7 +171,7 @@ def restore_for_inference(workdir, step: int | None = None) -> tuple[Config, Ego
     """
     cfg = read_config(workdir)
     variables, _ = restore_variables(workdir, cfg, step)
-    return cfg, EgoHMR(cfg.model), variables
+    return cfg, build_model(cfg), variables
 
 
 # ----------------------------------------------------------------------------- reports

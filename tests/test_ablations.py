@@ -12,7 +12,7 @@ ablations = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ablations)
 
 
-def _report(workdir: Path, a: float, b: float = 1.0, c: float = 0.5):
+def _report(workdir: Path, a: float, b: float = 1.0, c: float = 0.5, lower: float | None = None):
     workdir.mkdir(parents=True, exist_ok=True)
     report = {
         "name": workdir.name, "split": "test", "step": 800, "seed": 0, "num_frames": 300,
@@ -21,6 +21,8 @@ def _report(workdir: Path, a: float, b: float = 1.0, c: float = 0.5):
                       "best_of_k": {"pa_mpjpe_mm": c}},
         "summary": {"pa_mpjpe_mm": a, "mpjpe_mm": 2 * a, "spread_mm": 3.0},
     }
+    if lower is not None:
+        report["body_parts"] = {"lower": {"pa_mpjpe_mm": lower}, "upper": {"pa_mpjpe_mm": 2 * a - lower}}
     (workdir / "eval_test.json").write_text(json.dumps(report))
 
 
@@ -48,15 +50,20 @@ def test_plan_renders_the_data_once_and_skips_finished_runs(tmp_path):
 def test_table_gives_mean_sd_and_paired_differences(tmp_path):
     runs = tmp_path / "runs"
     for seed, (full, ablated) in enumerate([(80.0, 84.0), (82.0, 83.0)]):
-        _report(ablations.run_dir(runs, seed, "synthetic_tiny"), full)
-        _report(ablations.run_dir(runs, seed, "ablation_no_local"), ablated)
-    summary = ablations.summarize(runs, ["synthetic_tiny", "ablation_no_local"], [0, 1])
+        _report(ablations.run_dir(runs, seed, "synthetic_tiny"), full, lower=full - 10)
+        _report(ablations.run_dir(runs, seed, "ablation_no_local"), ablated, lower=ablated - 10 + 3 * seed)
+        _report(ablations.run_dir(runs, seed, "baseline_regression"), ablated)  # an older report
+    configs = ["synthetic_tiny", "ablation_no_local", "baseline_regression"]
+    summary = ablations.summarize(runs, configs, [0, 1])
     assert summary["ablation_no_local"]["a"] == [84.0, 83.0]
+    assert summary["ablation_no_local"]["lower"] == [74.0, 76.0]
     text = ablations.table(summary)
-    full_row, ablated_row = text.splitlines()[2:4]
-    assert "| 81.0 ± 1.4 |" in full_row and "| 162.0 ± 2.8 |" in full_row
-    assert full_row.endswith("|  |")
-    assert "+2.5 (+4.0, +1.0)" in ablated_row
+    full_row, ablated_row, older_row = text.splitlines()[2:5]
+    assert "| 81.0 ± 1.4 |" in full_row and "| 162.0 ± 2.8 |" in full_row and "| 71.0 ± 1.4 |" in full_row
+    assert full_row.endswith("|  |  |")
+    assert "| +2.5 (+4.0, +1.0) | +4.0 (+4.0, +4.0) |" in ablated_row
+    # No lower-body figure in the report: a dash, not a made-up number.
+    assert older_row.endswith("| +2.5 (+4.0, +1.0) | - |") and "| - |" in older_row
 
 
 def test_missing_report_is_named(tmp_path, capsys):

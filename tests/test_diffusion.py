@@ -191,3 +191,89 @@ def test_float64_schedule_and_step():
         assert out.dtype == jnp.float64
         z0 = diffusion.sample(s, lambda z, c, t: 0 * z, None, jax.random.key(0), (2, 3))
         assert z0.dtype == jnp.float64
+
+
+@pytest.mark.parametrize("kind,variance", [("paper", "beta"), ("paper", "posterior"), ("cosine", "authors")])
+def test_stored_coefficients_are_float64_values_rounded_once(kind, variance):
+    """Every array q_sample / reverse_step gather is its float64 value rounded to float32
+    (within 1 ulp), including the ones that used to be formed from alpha_bar at run time."""
+    s = diffusion.make_schedule(kind, 10, variance=variance)
+    # Independent float64 reference straight from the definitions.
+    if kind == "paper":
+        ref_betas = np.linspace(1e-4, 0.02, 10)
+    else:
+        f = np.cos((np.arange(11) / 10 + 0.008) / 1.008 * np.pi / 2) ** 2
+        ref_betas = np.minimum(1 - f[1:] / f[:-1], 0.999)
+    ab = np.cumprod(1.0 - ref_betas)
+    ab_prev = np.concatenate([[1.0], ab[:-1]])
+    expected = {
+        "betas": ref_betas, "alphas": 1 - ref_betas, "alpha_bars": ab,
+        "sqrt_alpha_bars": np.sqrt(ab), "sqrt_one_minus_alpha_bars": np.sqrt(1 - ab),
+        "eps_coefs": ref_betas / np.sqrt(1 - ab), "recip_sqrt_alphas": 1 / np.sqrt(1 - ref_betas),
+        "recip_sqrt_alpha_bars": 1 / np.sqrt(ab), "recipm1_sqrt_alpha_bars": np.sqrt(1 / ab - 1),
+        "posterior_coefs_z0": np.sqrt(ab_prev) * ref_betas / (1 - ab),
+        "posterior_coefs_zt": np.sqrt(1 - ref_betas) * (1 - ab_prev) / (1 - ab),
+    }
+    for name, want in expected.items():
+        got = np.asarray(getattr(s, name))
+        assert got.dtype == np.float32, name
+        ulp = np.spacing(np.abs(want).astype(np.float32))
+        assert np.all(np.abs(got.astype(np.float64) - want) <= ulp), name
+
+
+def test_noise_coefficient_at_t1_is_exact_where_run_time_float32_cancels():
+    s = diffusion.make_schedule("paper", 10)
+    exact = math.sqrt(1 - (1 - 1e-4))
+    stored = float(s.sqrt_one_minus_alpha_bars[0])
+    run_time = float(jnp.sqrt(1.0 - s.alpha_bars[0]))  # what q_sample computed before
+    assert abs(stored - exact) / exact < 1e-7
+    assert abs(run_time - exact) / exact > 1e-5  # the cancellation this replaces
+    z0, noise = jnp.zeros((1, 1)), jnp.ones((1, 1))
+    np.testing.assert_allclose(float(diffusion.q_sample(s, z0, 1, noise)[0, 0]), exact, rtol=1e-7)
+
+
+def _chain_by_hand(step, s, z, noises, w):
+    for i, t in enumerate(range(s.num_steps, 0, -1)):
+        z = step(s, z, t, z * w + 0.1, noises[i])
+    return z
+
+
+def _run_time_reverse_step(s, z_t, t, eps, noise):
+    """reverse_step as it was before the coefficients were stored: 1 - alpha_bar in float32."""
+    beta, alpha, ab, sigma = (x[t - 1] for x in (s.betas, s.alphas, s.alpha_bars, s.sigmas))
+    return (z_t - beta / jnp.sqrt(1.0 - ab) * eps) / jnp.sqrt(alpha) + sigma * noise
+
+
+def test_float32_chain_is_closer_to_a_float64_chain_than_with_run_time_coefficients():
+    rng = np.random.default_rng(0)
+    z_T = rng.standard_normal((4096, 8)).astype(np.float32)
+    noises = rng.standard_normal((10, 4096, 8)).astype(np.float32)
+    w = np.float32(0.5)
+    s32 = diffusion.make_schedule("paper", 10)
+    new = np.asarray(_chain_by_hand(diffusion.reverse_step, s32, jnp.asarray(z_T), jnp.asarray(noises), w))
+    old = np.asarray(_chain_by_hand(_run_time_reverse_step, s32, jnp.asarray(z_T), jnp.asarray(noises), w))
+    with jax.enable_x64(True):
+        s64 = diffusion.make_schedule("paper", 10, dtype=jnp.float64)
+        ref = np.asarray(_chain_by_hand(diffusion.reverse_step, s64, jnp.asarray(z_T, jnp.float64),
+                                        jnp.asarray(noises, jnp.float64), np.float64(w)))
+        # The step at t = 1 alone, where the run-time 1 - alpha_bar_1 cancels worst.
+        z, eps = (rng.standard_normal((4096, 8)).astype(np.float32) for _ in range(2))
+        step_ref = np.asarray(diffusion.reverse_step(s64, jnp.asarray(z, jnp.float64), 1,
+                                                     jnp.asarray(eps, jnp.float64), jnp.asarray(z, jnp.float64)))
+    z32, eps32 = jnp.asarray(z), jnp.asarray(eps)
+    step_new = np.asarray(diffusion.reverse_step(s32, z32, 1, eps32, z32))
+    step_old = np.asarray(_run_time_reverse_step(s32, z32, 1, eps32, z32))
+    # Measured 2026-12-16: step 4.7e-8 vs 6.6e-7 mean abs error; chain 1.6e-7 vs 2.4e-7 (the rest
+    # is the float32 arithmetic of the chain itself).
+    assert np.abs(step_new - step_ref).mean() < 0.2 * np.abs(step_old - step_ref).mean()
+    err_new, err_old = np.abs(new - ref).mean(), np.abs(old - ref).mean()
+    assert err_new < 0.8 * err_old, (err_new, err_old)
+
+
+def test_eps_from_x0_inverts_q_sample_with_the_stored_coefficients():
+    s = diffusion.make_schedule("paper", 10)
+    rng = np.random.default_rng(4)
+    z0, noise = (jnp.asarray(rng.standard_normal((10, 6)), jnp.float32) for _ in range(2))
+    t = jnp.arange(1, 11)
+    z_t = diffusion.q_sample(s, z0, t, noise)
+    np.testing.assert_allclose(diffusion.eps_from_x0(s, z_t, t, z0), noise, rtol=1e-4, atol=1e-4)

@@ -142,3 +142,28 @@ def test_evaluate_on_globalegomocap_reads_no_weak_labels_and_reports_aligned_err
     assert all(v["mpjpe_mm"] is None for v in report["per_joint"].values())
     md = (run / "eval_test.md").read_text()
     assert "unaligned MPJPE is not reported" in md
+    # Issue 12: PA, BA and PCK on GlobalEgoMocap, side by side in the protocol table.
+    assert 0 <= report["summary"]["pck"] <= 100 and report["summary"]["pck_auc"] is not None
+    assert "| protocol | PA-MPJPE | BA-MPJPE | MPJPE | 3DPCK@150 mm (%) |" in md
+    assert report["body_parts"]["lower"]["mpjpe_mm"] is None
+    assert report["body_parts"]["lower"]["pa_mpjpe_mm"] > 0
+
+
+def test_cli_pck_threshold_and_the_new_sections(trained_run, capsys):
+    from egohmr_jax import cli
+    cfg, run = trained_run
+    assert cli.main(["evaluate", str(run), "-k", "3", "--seed", "0", "--pck-threshold", "1", "-q"]) == 0
+    tight = json.loads((run / "eval_test.json").read_text())
+    assert cli.main(["evaluate", str(run), "-k", "3", "--seed", "0", "-q"]) == 0
+    default = json.loads((run / "eval_test.json").read_text())
+    out = capsys.readouterr().out
+    assert tight["summary"]["pck_threshold_mm"] == 1.0
+    assert default["summary"]["pck_threshold_mm"] == cfg.eval.pck_threshold_mm == 150.0
+    # The threshold changes PCK only; PCK never falls as the threshold grows.
+    assert tight["protocols"] == {p: {**v, "pck": tight["protocols"][p]["pck"]}
+                                  for p, v in default["protocols"].items()}
+    assert tight["summary"]["pck"] <= default["summary"]["pck"]
+    assert set(default["body_parts"]) == {"lower", "upper"}
+    assert default["visibility"]["note"] == "visibility not recorded by this dataset"
+    assert default["uncertainty"]["num_samples"] == 3
+    assert "3DPCK@150 mm (%)" in out and "## Lower and upper body" in out

@@ -35,6 +35,7 @@ __all__ = [
     "load_config",
     "load_yaml",
     "override",
+    "precision_problem",
     "read_config_file",
     "resolve_config_path",
     "save_config",
@@ -189,6 +190,19 @@ def config_text(cfg: Config) -> str:
     return dump_yaml(to_dict(cfg))
 
 
+def precision_problem(cfg: Config) -> str | None:
+    """Why ``model.encoder_dtype`` and ``train.compute_dtype`` disagree, or None.
+
+    ``train.compute_dtype`` is the one precision knob; ``model.encoder_dtype`` predates it and is
+    kept so older run configs load, so it must be float32 (its default) or equal to it.
+    """
+    compute, encoder = cfg.train.compute_dtype, cfg.model.encoder_dtype
+    if encoder in ("float32", compute):
+        return None
+    return (f"model.encoder_dtype={encoder} disagrees with train.compute_dtype={compute}: set only "
+            "train.compute_dtype (model.encoder_dtype must be float32 or equal to it)")
+
+
 def validate(cfg: Config) -> Config:
     """Reject impossible combinations across sections; returns ``cfg`` unchanged.
 
@@ -215,6 +229,8 @@ def validate(cfg: Config) -> Config:
             f"body.smpl_path is required for dataset '{data.dataset}' (the procedural body only "
             f"fits synthetic data; --set body.smpl_path=/path/to/SMPL_NEUTRAL.pkl)"
         )
+    if (problem := precision_problem(cfg)) is not None:
+        problems.append(problem)
     if model.num_betas != cfg.body.num_betas:
         problems.append(f"model.num_betas={model.num_betas} differs from body.num_betas={cfg.body.num_betas}")
     if train.lr_schedule == "cosine":

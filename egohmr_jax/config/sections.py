@@ -45,6 +45,7 @@ VarianceKind = Literal["beta", "posterior", "authors"]
 NormKind = Literal["group", "batch", "none"]
 ConvImpl = Literal["xla", "matmul", "matmul1x1"]
 ComputeDtype = Literal["float32", "bfloat16", "float16", "float64"]
+TrainComputeDtype = Literal["float32", "bfloat16"]
 ReweightKind = Literal["learned", "fixed"]
 HeadKind = Literal["diffusion", "regression"]
 PredictionKind = Literal["eps", "x0"]
@@ -73,7 +74,9 @@ class ModelConfig(_Section):
     """Every size and switch of the network. Defaults are the paper-size model.
 
     Encoders: ResNet ``encoder_stage_sizes`` / ``encoder_width`` (ResNet-50: (3, 4, 6, 3), 64),
-    features 32 * width; ``encoder_dtype`` is the compute dtype; ``encoder_conv`` how
+    features 32 * width; ``encoder_dtype`` the encoders' compute dtype (superseded by
+    ``train.compute_dtype``, the one precision knob: kept so older run configs load, it must be
+    float32 or equal to ``train.compute_dtype``, see nets.egohmr.resolve_compute_dtype); ``encoder_conv`` how
     convolutions are computed (see nets.resnet.ResNet.conv_impl: the same function and
     parameters; "matmul1x1" trains ResNet-50 1.5x faster than "xla" on CPU, docs/benchmarks.md).
     Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
@@ -242,6 +245,11 @@ class DataConfig(_Section):
       worker_count: grain worker processes (0 = load in the main process).
       skip_bad_frames: False: a missing/corrupt image is an error naming the file; True: such
         frames are skipped, counted and reported.
+      reduced_decode: the real-data readers decode each frame at half resolution
+        (cv2.IMREAD_REDUCED_COLOR_2) when its half-size central square is still >= image_size
+        (1280 x 1024 -> 512 px square for 384 px), else at full resolution. About 2x the
+        frames/s of the input pipeline; the 384 / 56 px inputs change by about one grey level
+        (docs/benchmarks.md, "Input pipeline"). False (default) keeps every decode exact.
       seed: base seed of shuffling and augmentation.
     """
 
@@ -264,6 +272,7 @@ class DataConfig(_Section):
     augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
     worker_count: NonNegativeInt = 0
     skip_bad_frames: bool = False
+    reduced_decode: bool = False
     seed: int = 0
 
     def split(self, role: str) -> str:
@@ -312,6 +321,12 @@ class TrainConfig(_Section):
     # ImageNet ResNet weights for both encoders, from `egohmr convert-weights` (the paper
     # starts from ImageNet); None trains the encoders from scratch.
     pretrained_encoder: str | None = None
+    # Matmul/convolution precision of the encoders and denoisers: "bfloat16" is mixed precision
+    # (bf16 operands, float32 accumulation; float32 params, optimiser state, BatchNorm
+    # statistics, heads, losses and diffusion arithmetic; no loss scaling). A model built with
+    # nets.egohmr.build_model(cfg) evaluates and predicts in the run's saved value; see
+    # nets.egohmr.EgoHMR.compute_dtype.
+    compute_dtype: TrainComputeDtype = "float32"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,6 +341,7 @@ class EvalConfig(_Section):
     feet: FeetKind = "joints"              # Mo2Cap2 feet: SMPL foot joints | toe vertices (EgoHMR code)
     max_frames: PositiveInt | None = None  # evaluate only the first N frames of the split
     checkpoint_step: NonNegativeInt | None = None  # None = latest valid checkpoint
+    pck_threshold_mm: PositiveFloat = 150.0  # 3D PCK: joints within this after PA alignment (MPI-INF-3DHP)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,9 +365,18 @@ class RenderConfig(_Section):
 class SynthConfig(_Section):
     """Configuration of the synthetic benchmark (egohmr_jax.data.synthetic.generate).
 
-    camera: a ``camera_to_dict`` dict of the full sensor (default: the EgoPW-like 1280x1024
-      ~190 degree OCam fisheye); frames are its central square crop resized to frame_size,
-      the view the standard transforms give of a real 1280x1024 frame.
+    camera: a ``camera_to_dict`` dict of the full sensor (default: the real EgoPW rig's
+      1280x1024 OCamCalib fisheye, ``camera.egopw_camera()``, 112 degrees off axis at its
+      image circle); frames are its central square crop resized to frame_size, the view the
+      standard transforms give of a real 1280x1024 frame.
+    rig_offset_m: the lens in the head joint's frame (x left, y up, z forward), metres: on a
+      cap brim about 8 cm in front of the forehead (the procedural head's forehead is ~12 cm
+      in front of and ~10 cm above the head joint). rig_pitch_deg: per-subject range of the
+      optical axis's tilt below the head's forward direction (90 = straight down); 70-100
+      puts the torso in the upper half of the image circle and the feet near its centre.
+      rig_roll_deg: 180 turns the image so the wearer is at its top. rig_jitter_*: std of
+      per-subject mounting differences.
+    neck_flexion_deg: per-sequence range of the head's forward bow (positive looks down).
     rot_noise_deg: std (degrees) of each axis-angle component of the per-joint weak-label
       rotation noise, so the RMS per-joint error is sqrt(3) times this.
     betas_noise: std of the additive weak-label shape noise.
@@ -377,11 +402,12 @@ class SynthConfig(_Section):
     betas_noise: NonNegativeFloat = 0.3
     outlier_fraction: UnitInterval = 0.08
     outlier_rot_deg: NonNegativeFloat = 40.0
-    rig_offset_m: tuple[float, float, float] = (0.0, 0.10, 0.19)
-    rig_pitch_deg: tuple[float, float] = (75.0, 100.0)
+    rig_offset_m: tuple[float, float, float] = (0.0, 0.11, 0.20)
+    rig_pitch_deg: tuple[float, float] = (70.0, 100.0)
     rig_roll_deg: float = 180.0
     rig_jitter_m: NonNegativeFloat = 0.01
     rig_jitter_deg: NonNegativeFloat = 3.0
+    neck_flexion_deg: tuple[float, float] = (0.0, 25.0)
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
 
     def __post_init__(self):

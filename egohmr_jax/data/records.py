@@ -1,7 +1,7 @@
 """The record contract every dataset reader meets, and records -> examples -> batches.
 
 A record is a dict of one frame (docs/architecture.md, "Data"): `frame` (H, W, 3) uint8 RGB
-plus the labels of RECORD_SPEC (and OPTIONAL_SPEC on synthetic sets). `record_to_example`
+plus the labels of RECORD_SPEC (and OPTIONAL_SPEC where a source has them: synthetic sets). `record_to_example`
 turns the frame into the network's `image` and `zoom`; `records_to_batch` collates records
 outside the grain loader (predict time, tests). `ACTIONS` is the one list of action names.
 """
@@ -62,10 +62,14 @@ RECORD_SPEC: dict[str, tuple[tuple[int, ...], Any]] = {
     "subject": ((), np.int32),
     "index": ((), np.int64),
 }
-# Synthetic sets also carry the ground-truth body.
+# Synthetic sets also carry the ground-truth body, and may carry per-joint visibility
+# (`visible`: True where the joint is not hidden behind another body part in the frame; the
+# evaluation splits each joint's error by it). Records of one source have all of these or
+# none: a batch stacks every key of its records.
 OPTIONAL_SPEC: dict[str, tuple[tuple[int, ...], Any]] = {
     "gt_pose": ((NUM_SMPL_JOINTS, 3, 3), np.float32),
     "gt_betas": ((NUM_BETAS,), np.float32),
+    "visible": ((NUM_MO2CAP2_JOINTS,), np.bool_),
 }
 
 

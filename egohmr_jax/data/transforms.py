@@ -117,22 +117,38 @@ def _draw_jitter(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 def _apply_jitter(image, factors, order, *, brightness=0.0, contrast=0.0, saturation=0.0,
                   hue=0.0, top: float) -> np.ndarray:
-    """The jitter of `color_jitter` with drawn `factors` and `order`, values in [0, top]."""
-    x = np.asarray(image, dtype=np.float32)
+    """The jitter of `color_jitter` with drawn `factors` and `order`, values in [0, top].
+
+    In-place float32 operations on one working copy: the same roundings, so the same bits,
+    as the plain expressions in the comments, without a temporary image per operation.
+    """
+    x = np.array(image, dtype=np.float32)  # a copy: the caller's image is not modified
+    clipped = False
     for op in order:
         if op == 0 and brightness > 0:
-            x = x * np.float32(1.0 + brightness * factors[0])
+            x *= np.float32(1.0 + brightness * factors[0])  # x * f
         elif op == 1 and contrast > 0:
             mean = _gray(x).mean()
-            x = (x - mean) * np.float32(1.0 + contrast * factors[1]) + mean
+            x -= mean  # (x - mean) * f + mean
+            x *= np.float32(1.0 + contrast * factors[1])
+            x += mean
         elif op == 2 and saturation > 0:
             gray = _gray(x)[..., None]
-            x = (x - gray) * np.float32(1.0 + saturation * factors[2]) + gray
+            x -= gray  # (x - gray) * f + gray
+            x *= np.float32(1.0 + saturation * factors[2])
+            x += gray
         elif op == 3 and hue > 0:
-            x = _shift_hue(np.clip(x, 0.0, top) * np.float32(255.0 / top),
-                           float(hue * factors[3])) * np.float32(top / 255.0)
-        x = np.clip(x, 0.0, top)
-    return x.astype(np.float32, copy=False)
+            np.clip(x, 0.0, top, out=x)
+            if top != 255.0:  # scaling by 255 / 255 is exact: skip it
+                x *= np.float32(255.0 / top)
+            x = _shift_hue(x, float(hue * factors[3]))
+            if top != 255.0:
+                x *= np.float32(top / 255.0)
+        elif clipped:
+            continue  # a disabled operation: clipping again would change nothing
+        np.clip(x, 0.0, top, out=x)
+        clipped = True
+    return x
 
 
 def _gray(x: np.ndarray) -> np.ndarray:

@@ -20,7 +20,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from .mlp import ResidualBlock, kaiming_normal
+from .mlp import ResidualBlock, dense, kaiming_normal
+from .precision import is_mixed
 
 
 def timestep_embedding(t: jax.Array, dim: int, dtype: Any = jnp.float32) -> jax.Array:
@@ -62,6 +63,7 @@ class Denoiser(nn.Module):
     dropout: float = 0.2
     learned_time_table: bool = False
     dtype: Any = None  # None: the dtype of the inputs and parameters
+    split_first_layer: bool = True  # eval only; see __call__
 
     @property
     def width(self) -> int:
@@ -74,8 +76,8 @@ class Denoiser(nn.Module):
         batch_shape = jnp.broadcast_shapes(z_t.shape[:-1], cond.shape[:-1])
         t = jnp.broadcast_to(jnp.asarray(t, jnp.int32), batch_shape)
 
-        def dense(features, name):
-            return nn.Dense(features, kernel_init=kaiming_normal, dtype=self.dtype, name=name)
+        def layer(features, name):
+            return dense(features, kernel_init=kaiming_normal, dtype=self.dtype, name=name)
 
         if self.learned_time_table:
             table = self.param(
@@ -85,15 +87,23 @@ class Denoiser(nn.Module):
             temb = table[t - 1]
         else:
             temb = timestep_embedding(t, self.time_embed, jnp.promote_types(z_t.dtype, jnp.float32))
-        temb = dense(self.time_hidden, "time_dense1")(temb)
-        temb = dense(self.time_hidden, "time_dense2")(nn.swish(temb))
-        t_in = dense(self.time_proj, "time_proj")(nn.swish(temb))
-        z_in = dense(self.pose_proj, "pose_proj")(nn.swish(z_t))
-        c_in = dense(self.feature_proj, "feature_proj")(nn.swish(cond))
-        z_in, c_in = (jnp.broadcast_to(a, batch_shape + a.shape[-1:]) for a in (z_in, c_in))
-        y = jnp.concatenate([z_in, c_in, t_in.astype(z_in.dtype)], axis=-1)
+        temb = layer(self.time_hidden, "time_dense1")(temb)
+        temb = layer(self.time_hidden, "time_dense2")(nn.swish(temb))
+        t_in = layer(self.time_proj, "time_proj")(nn.swish(temb))
+        z_in = layer(self.pose_proj, "pose_proj")(nn.swish(z_t))
+        c_in = layer(self.feature_proj, "feature_proj")(nn.swish(cond))
+        parts = (z_in, c_in, t_in.astype(z_in.dtype))
+        y = jnp.concatenate([jnp.broadcast_to(a, batch_shape + a.shape[-1:]) for a in parts], axis=-1)
         for i in range(self.num_stages):
+            # In eval the first layer multiplies each projection on its own (SplitDense): under
+            # sample_poses' vmap over K the condition and time projections are the same for
+            # all K samples, so their share of that layer (3/4 of it) is computed once per
+            # image. Training keeps the one product over the concatenation (bit-identical).
+            split = parts if i == 0 and not train and self.split_first_layer else None
             y = ResidualBlock(self.norm, self.num_groups, self.dropout, self.dtype, name=f"stage{i}")(
-                y, train=train
+                y, train=train, parts=split
             )
-        return dense(self.out_dim, "output")(y)
+        # The output layer stays float32 under mixed precision: its (2048 x D) product is ~2 %
+        # of the denoiser's work, and the noise estimate feeds the float32 DDPM arithmetic.
+        out_dtype = None if is_mixed(self.dtype) else self.dtype
+        return nn.Dense(self.out_dim, kernel_init=kaiming_normal, dtype=out_dtype, name="output")(y)

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from .. import diffusion
-from ..config import ModelConfig
+from ..config import Config, ConfigError, ModelConfig, precision_problem
 from ..smpl.rotations import rot6d_to_matrix
 from ..smpl.skeletons import NUM_SMPL_JOINTS
 from .denoiser import Denoiser
@@ -42,6 +42,36 @@ LOWER_BODY_JOINTS = (0, 1, 4, 7, 10, 2, 5, 8, 11)
 NUM_LOWER = len(LOWER_BODY_JOINTS)
 
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16, "float64": jnp.float64}
+#: the values of ``train.compute_dtype`` (float16 would need loss scaling; float64 is x64-only).
+TRAIN_COMPUTE_DTYPES = ("float32", "bfloat16")
+
+
+def resolve_compute_dtype(cfg: Config) -> str:
+    """The network's compute dtype for a whole config: ``train.compute_dtype``.
+
+    ``model.encoder_dtype`` predates it and is kept so older run configs load; it must be
+    "float32" (its default) or equal to ``train.compute_dtype``, anything else is refused
+    naming both keys.
+    """
+    compute = cfg.train.compute_dtype
+    if compute not in TRAIN_COMPUTE_DTYPES:
+        raise ConfigError(f"train.compute_dtype: expected one of {TRAIN_COMPUTE_DTYPES}, got {compute!r}")
+    if (problem := precision_problem(cfg)) is not None:
+        raise ConfigError(problem)
+    return compute
+
+
+def build_model(cfg: Config, **kwargs) -> "EgoHMR":
+    """``EgoHMR(cfg.model)`` computing in the config's ``train.compute_dtype`` (the way every
+    caller that holds a whole Config should build it: training, evaluation and predict then
+    run in the precision the run was trained in)."""
+    return EgoHMR(cfg.model, compute_dtype=resolve_compute_dtype(cfg), **kwargs)
+
+
+def with_compute_dtype(cfg: Config, model: "EgoHMR") -> "EgoHMR":
+    """``model`` set to compute in ``cfg``'s precision (a clone when it differs)."""
+    dtype = resolve_compute_dtype(cfg)
+    return model if getattr(model, "compute_dtype", dtype) == dtype else model.clone(compute_dtype=dtype)
 
 
 def model_schedule(cfg: ModelConfig) -> diffusion.Schedule:
@@ -99,14 +129,29 @@ def blend_lower_body(pose6d_full: jax.Array, pose6d_local: jax.Array, weights: j
 class EgoHMR(nn.Module):
     """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``, built with
     ``conv_impl=cfg.encoder_conv``) must accept ``(stage_sizes=, width=, dtype=)`` and map
-    (B, H, W, 3) to (B, cfg.feature_dim)."""
+    (B, H, W, 3) to (B, cfg.feature_dim).
+
+    ``compute_dtype`` ("float32" or "bfloat16", from ``train.compute_dtype``, see
+    :func:`build_model`): with "bfloat16" the encoders compute in bf16 (activations stored in
+    bf16; matmul convolutions through nets.precision.mixed_matmul; BatchNorm statistics reduced
+    and kept in float32) and the denoisers' matmuls take bf16 operands with float32
+    accumulation, their activations, norms and output layer staying float32. Float32 stays:
+    every parameter, the pooled features, the reweight and shape heads, the regression head
+    and the discriminator (under 1 % of the step's FLOPs, and their outputs feed the SMPL
+    forward), the noise, the schedule arithmetic of the chains and the losses. The parameters
+    are the same in both modes, so a checkpoint loads into either. "float32" with
+    ``cfg.encoder_dtype`` other than float32 keeps the older encoder-only setting.
+    """
 
     cfg: ModelConfig
     encoder_cls: Optional[Callable[..., nn.Module]] = None
+    compute_dtype: str = "float32"
 
     def setup(self):
         cfg = self.cfg
-        enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=COMPUTE_DTYPES[cfg.encoder_dtype])
+        mixed = self.compute_dtype != "float32"
+        encoder_dtype = self.compute_dtype if mixed else cfg.encoder_dtype
+        enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=COMPUTE_DTYPES[encoder_dtype])
         if self.encoder_cls is None:
             encoder = partial(ResNet, conv_impl=cfg.encoder_conv)
         else:
@@ -127,6 +172,7 @@ class EgoHMR(nn.Module):
                 num_groups=cfg.num_groups,
                 dropout=cfg.dropout,
                 learned_time_table=cfg.learned_time_table,
+                dtype=COMPUTE_DTYPES[self.compute_dtype] if mixed else None,
             )
             self.denoiser_full = Denoiser(out_dim=6 * NUM_JOINTS, **den)
             if cfg.use_local_branch:
@@ -199,8 +245,7 @@ class EgoHMR(nn.Module):
         that takes the predicted clean latent to z_t under q(z_t | z_0)."""
         if self.cfg.prediction == "eps":
             return out
-        alpha_bar = schedule.alpha_bars[jnp.asarray(t) - 1].astype(z_t.dtype)[..., None]
-        return (z_t - jnp.sqrt(alpha_bar) * out) / jnp.sqrt(1.0 - alpha_bar)
+        return diffusion.eps_from_x0(schedule, z_t, t, out)
 
     def _run_chain(self, name: str, cond: jax.Array, key: jax.Array, num_joints: int, train: bool) -> jax.Array:
         shape = cond.shape[:-1] + (num_joints, 6)

@@ -10,6 +10,9 @@ from typing import Any
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
+
+from .precision import is_mixed, mixed_dot_general, mixed_matmul
 
 NORM_KINDS = ("group", "batch", "none")
 
@@ -21,6 +24,21 @@ kaiming_normal = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
 def xavier_uniform(gain: float = 1.0):
     """torch.nn.init.xavier_uniform_ with a gain (variance scales with gain**2)."""
     return nn.initializers.variance_scaling(gain * gain, "fan_avg", "uniform")
+
+
+def dense(features: int, *, dtype: Any = None, name: str, **kwargs) -> nn.Dense:
+    """``nn.Dense`` in compute ``dtype``; a mixed dtype (bfloat16) keeps the layer's input,
+    kernel, bias and output in float32 and runs only the product in bf16 with float32
+    accumulation (:func:`nets.precision.mixed_dot_general`). Same parameters either way."""
+    if is_mixed(dtype):
+        return nn.Dense(features, dtype=None, dot_general=mixed_dot_general(dtype), name=name, **kwargs)
+    return nn.Dense(features, dtype=dtype, name=name, **kwargs)
+
+
+def norm_dtype(dtype: Any) -> Any:
+    """The dtype a norm layer computes in under compute ``dtype``: the float32 activations of
+    the mixed path stay float32 (the norms are a negligible share of the work)."""
+    return None if is_mixed(dtype) else dtype
 
 
 class Norm(nn.Module):
@@ -52,10 +70,49 @@ class Norm(nn.Module):
         raise ValueError(f"unknown norm {self.kind!r}; expected one of {NORM_KINDS}")
 
 
+class SplitDense(nn.Module):
+    """``nn.Dense`` (same 'kernel' / 'bias') applied to the concatenation of ``parts``
+    without forming it: ``sum_i part_i @ kernel[rows of part i] + bias``.
+
+    Each part is multiplied at its own size and the products broadcast when added, so a part
+    shared by many rows (the denoiser's condition and time projections, the same for every one
+    of K samples under a vmap) is multiplied once; ``parts[1:]`` are summed (with the bias)
+    before ``parts[0]`` is added. Equal to the Dense up to
+    float rounding (the order of the sum differs: ~1e-7 relative in float32).
+    """
+
+    features: int
+    kernel_init: Any = kaiming_normal
+    dtype: Any = None
+
+    @nn.compact
+    def __call__(self, parts) -> jax.Array:
+        widths = [p.shape[-1] for p in parts]
+        kernel = self.param("kernel", self.kernel_init, (sum(widths), self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        starts = [sum(widths[:i]) for i in range(len(widths))]
+
+        def product(part, start):
+            rows = kernel[start:start + part.shape[-1]]
+            if is_mixed(self.dtype):
+                return mixed_matmul(part, rows, self.dtype, jnp.float32)
+            part, rows = nn.dtypes.promote_dtype(part, rows, dtype=self.dtype)
+            return part @ rows
+
+        # parts[1:] (the shared ones, in the denoiser) add up with the bias at their own size
+        # before meeting parts[0].
+        shared = bias
+        for part, start in zip(parts[1:], starts[1:]):
+            shared = product(part, start) + shared
+        return product(parts[0], starts[0]) + shared
+
+
 class ResidualBlock(nn.Module):
     """x + [Dense, Norm, ReLU, Dropout] x 2 (x), width preserved.
 
     Input/output (..., width). Dropout draws from the 'dropout' rng when train=True.
+    ``parts`` (eval only): pieces whose concatenation is ``x``; the first Dense then runs as
+    :class:`SplitDense` (same parameters), so pieces shared across samples are multiplied once.
     """
 
     norm: str = "group"
@@ -64,12 +121,15 @@ class ResidualBlock(nn.Module):
     dtype: Any = None  # None: the dtype of the inputs and parameters
 
     @nn.compact
-    def __call__(self, x: jax.Array, *, train: bool) -> jax.Array:
+    def __call__(self, x: jax.Array, *, train: bool, parts=None) -> jax.Array:
         width = x.shape[-1]
         y = x
         for i in range(2):
-            y = nn.Dense(width, kernel_init=kaiming_normal, dtype=self.dtype, name=f"dense{i + 1}")(y)
-            y = Norm(self.norm, self.num_groups, self.dtype, name=f"norm{i + 1}")(y, train=train)
+            if i == 0 and parts is not None:
+                y = SplitDense(width, kaiming_normal, self.dtype, name="dense1")(parts)
+            else:
+                y = dense(width, kernel_init=kaiming_normal, dtype=self.dtype, name=f"dense{i + 1}")(y)
+            y = Norm(self.norm, self.num_groups, norm_dtype(self.dtype), name=f"norm{i + 1}")(y, train=train)
             y = nn.relu(y)
             y = nn.Dropout(self.dropout, deterministic=not train)(y)
         return x + y

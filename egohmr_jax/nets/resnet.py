@@ -26,6 +26,8 @@ from typing import Any, Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
+from .precision import is_mixed, mixed_matmul
+
 # torchvision's BatchNorm2d defaults, written in Flax's convention (momentum is the weight of
 # the old running average, i.e. 1 - torch's 0.1).
 BN_MOMENTUM = 0.9
@@ -47,7 +49,9 @@ class MatmulConv(nn.Module):
     :func:`_conv`, so weights and checkpoints are interchangeable. XLA's CPU convolutions
     (forward and both gradients) run far below the machine's matmul speed, while a matmul
     reaches it; a 1x1 convolution is a matmul already, a k x k one becomes one on its k*k
-    shifted views (im2col), which costs k*k times the activation memory.
+    shifted views (im2col), which costs k*k times the activation memory. With a bfloat16
+    ``dtype`` the matmul is :func:`nets.precision.mixed_matmul` (float32 accumulation, float32
+    weight gradient), the only bf16 form XLA:CPU runs on its AMX kernels.
     """
 
     features: int
@@ -74,6 +78,9 @@ class MatmulConv(nn.Module):
                 for j in range(k)
             ]
             patches = jnp.concatenate(views, axis=-1)  # (kh, kw, C_in) order, as the kernel
+        if is_mixed(self.dtype):
+            # bf16 x bf16 -> float32 accumulation, the activation stored in bf16 (as autocast).
+            return mixed_matmul(patches, kernel.reshape(-1, self.features), self.dtype, self.dtype)
         weights = kernel.reshape(-1, self.features).astype(self.dtype)
         return jnp.einsum("bhwc,co->bhwo", patches, weights)
 
@@ -148,7 +155,9 @@ class ResNet(nn.Module):
       stage_sizes: blocks per stage; (3, 4, 6, 3) is ResNet-50.
       width: inner width of the first stage (64 for ResNet-50); stage i uses width * 2**i.
       dtype: compute dtype; bfloat16 with float32 params gives mixed-precision compute
-        (BatchNorm statistics are reduced in float32 either way).
+        (BatchNorm statistics are reduced and kept in float32 either way; matmul convolutions
+        accumulate in float32 through nets.precision.mixed_matmul, lax convolutions are
+        XLA's bf16 convolutions).
       param_dtype: dtype of params and batch_stats (float32; float64 needs jax x64 mode).
       conv_impl: "xla" (lax convolutions), "matmul1x1" (1x1 convolutions as matmuls) or
         "matmul" (every convolution as a matmul over its patches, see :class:`MatmulConv`).

@@ -8,14 +8,28 @@ Linear blend skinning (Loper et al. 2015), in metres:
 4. forward kinematics on ``[R_j | J_j - J_parent(j)]``, one batched step per tree level
 5. ``v = sum_j W_vj A_j [v_posed; 1]`` with ``A_j = [R_j^world | t_j^world - R_j^world J_j]``
 
-Performance notes (measured by ``bin/bench_smpl.py``):
+Performance notes (measured by ``bin/bench_smpl.py``; per-variant A/B numbers in
+docs/benchmarks.md, "## SMPL"):
 
+* Shape and pose blends are ONE product, ``[betas | pose feature] (N, S + P) @
+  model.blend_directions (S + P, 3V)``, with the directions stored (coordinate, vertex)-major
+  (``SMPLModel.blend_directions``, built by ``model_from_arrays``). XLA streams the 17 MB of
+  directions in storage order at every batch size (a vector-matrix product at batch 1), one
+  product replaces two, and the result arrives as x, y and z planes with the vertex axis
+  contiguous, which is what skinning reads. A model built by hand without
+  ``blend_directions`` takes the official-layout path (two products, (V, 3) interleaved).
+  The bench times both in one worker (column "ours, official layout"); on 2026-12-16 the
+  official layout was 1.08-1.19x slower at batch 64, 0.99-1.04x at 1024 and 0.93-1.18x at
+  batch 1 over two bench runs (1.2-1.6x slower in a separate in-process A/B under heavier
+  load): a gain at batch 64, within the machine's noise elsewhere.
 * FK runs by depth level: 8 batched steps for SMPL instead of 23 sequential ones.
 * The per-vertex 4x4 transforms (B, V, 4, 4) are never built: skinning computes the
   (B, 12, V) blend ``A^T W^T`` (3x4 per vertex, laid out so the vertex axis is contiguous)
   and applies it elementwise in one fused loop. Gathering only the non-zero weights of
-  each vertex (rigged meshes bind a vertex to a few joints) was measured slower than this
-  dense product on CPU, so the weights are used dense.
+  each vertex (SMPL binds a vertex to at most 4 joints: 0.7 instead of 4 MFLOP per body) was
+  measured no faster than this dense product on CPU (in-process A/B at batches 1-64, also
+  gathering rows of a (J, 12 N) table), so the weights are used dense, and models with any
+  number of influences per vertex are exact.
 * On CPU, batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the
   per-body temporaries in cache; other platforms run the batch in one piece.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
@@ -262,6 +276,45 @@ def _forward_chunked(model, dtype, betas, rots, transl):
 
 def _forward_flat(model: SMPLModel, dtype, betas, rots, transl):
     """The forward pass on a flat batch: betas (N, S'), rots (N, J, 3, 3), transl (N, 3)|None."""
+    if model.blend_directions is not None:
+        return _forward_flat_stacked(model, dtype, betas, rots, transl)
+    return _forward_flat_official(model, dtype, betas, rots, transl)
+
+
+def _forward_flat_stacked(model: SMPLModel, dtype, betas, rots, transl):
+    """The forward pass through ``model.blend_directions``: one blend product, planar vertices."""
+    n, num = betas.shape
+    num_vertices = model.num_vertices
+    if num < model.num_betas:  # missing shape components are zero
+        betas = jnp.concatenate([betas, jnp.zeros((n, model.num_betas - num), betas.dtype)], axis=1)
+    coefficients = jnp.concatenate([betas, rot.pose_feature(rots[:, 1:])], axis=1)  # (N, S + P)
+    offsets = coefficients @ _cast(model.blend_directions, dtype)  # (N, 3V): x plane, y plane, z plane
+    v_posed = _cast(model.v_template, dtype).T + offsets.reshape(n, 3, num_vertices)  # (N, 3, V)
+
+    rest = _rest_joints_flat(model, betas[:, :num], dtype)
+    world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
+    vertices = _skin_planar(model, dtype, world_rot, world_pos, rest, v_posed)
+    joints = world_pos
+    if transl is not None:
+        vertices = vertices + transl[:, None, :]
+        joints = joints + transl[:, None, :]
+    return vertices, joints, _homogeneous(world_rot, joints)
+
+
+def _skin_planar(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
+    """:func:`_skin` on planar rest-pose vertices v_posed (N, 3, V); returns (N, V, 3)."""
+    n, num_joints = world_rot.shape[0], world_rot.shape[1]
+    offset = world_pos - _matmul3(world_rot, rest_joints[..., None])[..., 0]
+    a12 = jnp.concatenate([world_rot, offset[..., None]], axis=-1).reshape(n, num_joints, 12)
+    t = jnp.einsum("njk,vj->nkv", a12, _cast(model.weights, dtype)).reshape(n, 3, 4, -1)
+    x, y, z = v_posed[:, 0:1], v_posed[:, 1:2], v_posed[:, 2:3]  # (N, 1, V)
+    out = t[:, :, 0] * x + t[:, :, 1] * y + t[:, :, 2] * z + t[:, :, 3]
+    return jnp.swapaxes(out, -1, -2)
+
+
+def _forward_flat_official(model: SMPLModel, dtype, betas, rots, transl):
+    """The forward pass on the official (V, 3, .) direction layouts (models without
+    ``blend_directions``)."""
     n = betas.shape[0]
     num_vertices = model.num_vertices
     num = betas.shape[-1]

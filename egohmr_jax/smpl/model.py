@@ -20,6 +20,7 @@ __all__ = [
     "SMPLOutput",
     "SMPLFileError",
     "model_from_arrays",
+    "stack_blend_directions",
 ]
 
 _ROOT_SENTINELS = (-1, 4294967295)
@@ -50,6 +51,13 @@ class SMPLModel:
       J_shapedirs: (J, 3, S) ``J_regressor`` applied to ``shapedirs`` (precomputed).
       toe_vertices: (2, T) int32 left/right toe vertex sets, or None when unknown.
       parents: static tuple, parent of each joint (-1 for the root).
+      blend_directions: (S + P, 3 V) ``shapedirs`` and ``posedirs`` stacked (the S shape rows,
+        then the P pose rows) with columns ordered (coordinate, vertex): the layout the forward
+        pass multiplies in one product (``smpl.lbs``; precomputed by :func:`model_from_arrays`,
+        17 MB more for SMPL in float32). None in a hand-built model: the forward pass then
+        uses ``shapedirs`` and ``posedirs`` directly. A copy with other ``shapedirs`` or
+        ``posedirs`` (``dataclasses.replace``) must set it anew (``stack_blend_directions``)
+        or to None.
     """
 
     v_template: Any
@@ -62,6 +70,7 @@ class SMPLModel:
     J_shapedirs: Any
     toe_vertices: Any
     parents: tuple = SMPL_PARENTS
+    blend_directions: Any = None
 
     @property
     def num_vertices(self) -> int:
@@ -96,6 +105,7 @@ class SMPLModel:
             weights=cast(self.weights),
             J_template=cast(self.J_template),
             J_shapedirs=cast(self.J_shapedirs),
+            blend_directions=cast(self.blend_directions),
         )
 
 
@@ -116,6 +126,13 @@ class SMPLOutput(NamedTuple):
     vertices: Any
     joints: Any
     joint_transforms: Any
+
+
+def stack_blend_directions(shapedirs: np.ndarray, posedirs: np.ndarray) -> np.ndarray:
+    """``SMPLModel.blend_directions`` from the official (V, 3, S) and (V, 3, P) layouts:
+    (S + P, 3 V), row k holding direction k for every x coordinate, then every y, then every z."""
+    stacked = np.concatenate([np.asarray(shapedirs), np.asarray(posedirs)], axis=-1)  # (V, 3, S + P)
+    return np.ascontiguousarray(np.transpose(stacked, (2, 1, 0)).reshape(stacked.shape[-1], -1))
 
 
 # --------------------------------------------------------------------------------------
@@ -289,6 +306,7 @@ def model_from_arrays(
     j_shapedirs = np.einsum("jv,vcs->jcs", reg64, shapedirs.astype(np.float64))
 
     return SMPLModel(
+        blend_directions=jnp.asarray(stack_blend_directions(shapedirs, posedirs)),
         v_template=jnp.asarray(v_template),
         shapedirs=jnp.asarray(shapedirs),
         posedirs=jnp.asarray(posedirs),

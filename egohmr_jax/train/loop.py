@@ -14,7 +14,7 @@ from egohmr_jax.config import Config
 from egohmr_jax.data.label_stats import weak_label_arrays
 from egohmr_jax.evaluate import evaluate_variables
 from egohmr_jax.nets.discriminator import Discriminator
-from egohmr_jax.nets.egohmr import EgoHMR
+from egohmr_jax.nets.egohmr import build_model
 from egohmr_jax.progress import bar as progress_bar
 from egohmr_jax.train import optim
 from egohmr_jax.train.checkpoint import checkpoint_manager, restore_checkpoint, save_checkpoint
@@ -75,7 +75,7 @@ def train(cfg: Config, workdir, *, resume: bool = False, progress: bool = True) 
     train_source = data.make_source(cfg.data, cfg.data.train_split)
     num_steps = optim.total_steps(cfg, len(train_source))
     opt_cfg = optim.with_run_length(cfg, num_steps)
-    model = EgoHMR(cfg.model)
+    model = build_model(cfg)
     disc = Discriminator()
     body_model = body_for_loss(cfg)
 

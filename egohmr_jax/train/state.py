@@ -18,6 +18,7 @@ import numpy as np
 from egohmr_jax import weights
 from egohmr_jax.config import Config, ModelConfig
 from egohmr_jax.memo import memoize
+from egohmr_jax.nets.egohmr import with_compute_dtype
 from egohmr_jax.smpl import rotations
 from egohmr_jax.train import optim
 
@@ -55,7 +56,8 @@ class TrainState:
 
 def config_key(cfg: Config) -> tuple:
     """The parts of the config the initialisation and the train step depend on."""
-    return (cfg.model, cfg.loss, *optim.optimizer_key(cfg.train), cfg.train.use_discriminator)
+    return (cfg.model, cfg.loss, *optim.optimizer_key(cfg.train), cfg.train.use_discriminator,
+            cfg.train.compute_dtype)
 
 
 def zero_batch(cfg: Config, batch_size: int) -> dict:
@@ -83,7 +85,8 @@ def create_train_state(cfg: Config, model, disc, key, *, mean_betas=None,
 
     Args:
       cfg: the whole Config.
-      model: EgoHMR(cfg.model). disc: Discriminator().
+      model: EgoHMR(cfg.model) (set to cfg.train.compute_dtype here; the variables are
+        float32 in either precision). disc: Discriminator().
       key: a PRNG key (typed or raw key data); the base key of the run.
       mean_betas: (10,) mean training weak betas stored in constants['mean_betas'];
         None keeps the model's zeros.
@@ -93,7 +96,7 @@ def create_train_state(cfg: Config, model, disc, key, *, mean_betas=None,
     key_data = key if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else jax.random.key_data(key)
     batch = example_batch if example_batch is not None else zero_batch(cfg, 2)
     batch = {k: jnp.asarray(batch[k]) for k in TRAIN_KEYS if k in batch}
-    state = _init_fn(cfg, model, disc)(key_data, batch)
+    state = _init_fn(cfg, with_compute_dtype(cfg, model), disc)(key_data, batch)
     if mean_betas is not None:
         current = state.constants.get("mean_betas")
         if current is None:

@@ -21,6 +21,7 @@ from jax.sharding import PartitionSpec as P
 from egohmr_jax.config import Config
 from egohmr_jax.losses import diffusion_target, discriminator_loss, generator_loss
 from egohmr_jax.memo import memoize
+from egohmr_jax.nets.egohmr import with_compute_dtype
 from egohmr_jax.train import optim
 from egohmr_jax.train.state import TRAIN_KEYS, TrainState, config_key, disc_inputs
 
@@ -68,6 +69,7 @@ def _select(pred, new, old):
 
 def train_step_fn(cfg: Config, model, disc, *, body_model=None) -> Callable:
     """The un-jitted train step (state, batch) -> (state, metrics); see make_train_step."""
+    model = with_compute_dtype(cfg, model)
     gen_opt, disc_opt = optim.optimizers(cfg)
     use_disc = bool(cfg.train.use_discriminator)
 
@@ -159,6 +161,10 @@ def make_train_step(cfg: Config, model, disc, *, mesh: Mesh | None = None, body_
     step key is fold_in(base_key, step), split into 'dropout', 'noise', 'sample' and the
     target noise. The state is donated. Over `mesh` (axis 'data') the batch is sharded on its
     leading axis and the state replicated; BatchNorm statistics cover the global batch.
+
+    The generator computes in cfg.train.compute_dtype (bfloat16: mixed precision, see
+    nets.egohmr.EgoHMR; parameters, optimiser moments and gradients stay float32, no loss
+    scaling) whatever precision `model` was built with.
 
     Args:
       cfg: the whole Config. model: EgoHMR. disc: Discriminator.

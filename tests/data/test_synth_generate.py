@@ -54,7 +54,7 @@ def test_layout_and_meta(tiny):
         assert meta["splits"][split]["frames"] == n
         assert sorted(os.listdir(tiny / split / "images")) == [f"{i:06d}.jpg" for i in range(n)]
         lab = _labels(tiny, split)
-        for key, (shape, dtype) in synth_labels.LABEL_KEYS.items():
+        for key, (shape, dtype) in {**synth_labels.LABEL_KEYS, **synth_labels.VISIBILITY_KEYS}.items():
             assert lab[key].shape == (n,) + shape and lab[key].dtype == dtype, key
     assert (tiny / "contact_sheet.png").stat().st_size > 1000
 
@@ -147,7 +147,7 @@ def test_source_records_follow_the_contract(tiny):
         "frame": ((64, 64, 3), np.uint8), "weak_pose": ((24, 3, 3), np.float32), "weak_betas": ((10,), np.float32),
         "has_weak": ((), np.bool_), "gt_joints": ((15, 3), np.float32), "has_gt": ((), np.bool_),
         "action": ((), np.int32), "subject": ((), np.int32), "index": ((), np.int64),
-        "gt_pose": ((24, 3, 3), np.float32), "gt_betas": ((10,), np.float32),
+        "gt_pose": ((24, 3, 3), np.float32), "gt_betas": ((10,), np.float32), "visible": ((15,), np.bool_),
     }  # fmt: skip
     assert set(rec) == set(expect)
     for key, (shape, dtype) in expect.items():

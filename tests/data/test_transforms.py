@@ -120,3 +120,42 @@ def test_the_switch_reaches_the_examples_from_the_config(records):
     jittered_on = record_to_example(record, on.data, rng=np.random.default_rng(0), augment=True)
     np.testing.assert_allclose(jittered_off["image"], plain, atol=1e-5)
     assert not np.allclose(jittered_on["image"], plain, atol=1e-3)
+
+
+def _plain_jitter(image, factors, order, *, brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, top):
+    """The jitter as plain expressions (what transforms' in-place version must reproduce bit for bit)."""
+    def gray(x):
+        return x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+
+    x = np.asarray(image, dtype=np.float32)
+    for op in order:
+        if op == 0 and brightness > 0:
+            x = x * np.float32(1.0 + brightness * factors[0])
+        elif op == 1 and contrast > 0:
+            mean = gray(x).mean()
+            x = (x - mean) * np.float32(1.0 + contrast * factors[1]) + mean
+        elif op == 2 and saturation > 0:
+            g = gray(x)[..., None]
+            x = (x - g) * np.float32(1.0 + saturation * factors[2]) + g
+        elif op == 3 and hue > 0:
+            y = np.clip(x, 0.0, top) * np.float32(255.0 / top)
+            hsv = cv2.cvtColor(y * np.float32(1.0 / 255.0), cv2.COLOR_RGB2HSV)
+            hsv[..., 0] = np.mod(hsv[..., 0] + 360.0 * float(hue * factors[3]), 360.0)
+            x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB) * np.float32(255.0) * np.float32(top / 255.0)
+        x = np.clip(x, 0.0, top)
+    return x
+
+
+@pytest.mark.parametrize("top", [255.0, 1.0])
+def test_in_place_jitter_is_bit_identical_to_the_plain_expressions(top):
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        image = rng.uniform(-0.1 * top, 1.1 * top, (17, 19, 3)).astype(np.float32)  # also out of range
+        strengths = {k: float(rng.choice([0.0, rng.uniform(0, 0.5)])) for k in ("brightness", "contrast",
+                                                                                 "saturation", "hue")}
+        factors, order = rng.uniform(-1, 1, 4), rng.permutation(4)
+        before = image.copy()
+        got = T._apply_jitter(image, factors, order, **strengths, top=top)
+        want = _plain_jitter(image, factors, order, **strengths, top=top)
+        assert got.dtype == np.float32 and np.array_equal(got, want), (trial, strengths)
+        np.testing.assert_array_equal(image, before)  # the input is not modified

@@ -61,3 +61,26 @@ def test_learned_time_table_option():
     loss = lambda p: jnp.sum(den.apply({"params": p}, jnp.ones((2, 6)), jnp.ones((2, 5)), 3, train=False))  # noqa: E731
     g = jax.jit(jax.grad(loss))(v["params"])
     assert float(jnp.abs(g["time_table"][2]).sum()) > 0 and float(jnp.abs(g["time_table"][0]).sum()) == 0
+
+
+def test_split_first_layer_is_the_same_function_and_the_same_parameters():
+    # The eval-time SplitDense of stage0/dense1 against the one product over the concatenation,
+    # vmapped over K samples of z with one shared condition, as sample_poses runs it.
+    kw = dict(out_dim=12, num_steps=10, **SMALL)
+    split, joined = Denoiser(**kw), Denoiser(split_first_layer=False, **kw)
+    z = jax.random.normal(_key(0), (5, 3, 12))  # K = 5 samples of a batch of 3
+    c = 3.0 * jax.random.normal(_key(1), (3, 20))
+    v = jax.jit(lambda k: joined.init(k, z[0], c, 1, train=False))(_key(2))
+    v_split = jax.jit(lambda k: split.init(k, z[0], c, 1, train=False))(_key(2))
+    assert jax.tree.map(jnp.shape, v) == jax.tree.map(jnp.shape, v_split)
+
+    def run(module):
+        return jax.jit(jax.vmap(lambda zk: module.apply(v, zk, c, 4, train=False)))(z)
+
+    a, b = np.asarray(run(split)), np.asarray(run(joined))
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6 * np.abs(b).max())
+    # Training never splits: the same program, bit for bit.
+    train_kw = dict(train=True, rngs={"dropout": _key(3)})
+    ta = split.apply(v, z[0], c, 4, **train_kw)
+    tb = joined.apply(v, z[0], c, 4, **train_kw)
+    np.testing.assert_array_equal(np.asarray(ta), np.asarray(tb))

@@ -230,8 +230,8 @@ def test_width_and_depth_knobs_set_the_feature_size():
     assert "downsample_conv" not in variables["params"]["layer2_1"]
 
 
-@pytest.mark.parametrize("impl", ["matmul", "matmul1x1"])
-@pytest.mark.parametrize("size", [32, 29])
+# matmul1x1's 1x1 convolutions are matmul's MatmulConv, so one odd size checks its wiring.
+@pytest.mark.parametrize("impl,size", [("matmul", 32), ("matmul", 29), ("matmul1x1", 29)])
 def test_matmul_convolutions_compute_the_same_function_and_gradients(tiny, impl, size):
     # float64, because train-mode BatchNorm over a batch of two amplifies float32 rounding
     # (1e-3 apart in float32); odd sizes exercise the bounds of strided 3x3 / 7x7 patches.

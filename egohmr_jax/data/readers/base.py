@@ -53,6 +53,7 @@ class FrameTableSource:
     description = "frames"
     _TABLE_ATTRS = ("weak_pose", "weak_betas", "has_weak", "gt_joints", "action", "subject")
     shared_table_min_bytes = 8 << 20  # smaller tables are simply pickled
+    decode_min_side: int | None = None  # images.read_image(min_short_side=); set by from_config
 
     def __init__(self, skip_bad_frames: bool = False):
         self.skip_bad_frames = bool(skip_bad_frames)
@@ -75,7 +76,9 @@ class FrameTableSource:
         a sequence's own files): evaluation needs none, and a run's saved config may name
         another dataset's weak labels.
         """
-        return cls(data_cfg.root, split, **cls.config_kwargs(data_cfg, weak_labels))
+        source = cls(data_cfg.root, split, **cls.config_kwargs(data_cfg, weak_labels))
+        source.decode_min_side = data_cfg.image_size if data_cfg.reduced_decode else None
+        return source
 
     @classmethod
     def config_kwargs(cls, data_cfg: DataConfig, weak_labels: bool) -> dict:
@@ -174,7 +177,7 @@ class FrameTableSource:
         if not 0 <= index < len(self):
             raise IndexError(f"{self.description}: index {index} out of range [0, {len(self)})")
         try:
-            frame = read_image(self.image_paths[index])
+            frame = read_image(self.image_paths[index], min_short_side=self.decode_min_side)
         except BadImageError as err:
             if not self.skip_bad_frames:
                 raise

@@ -17,7 +17,7 @@ from ...camera import CameraError, camera_from_dict
 from ...config import DataConfig
 from ..records import ACTIONS
 from .generate import GENERATOR_VERSION
-from .labels import LABEL_KEYS, SPLITS
+from .labels import LABEL_KEYS, SPLITS, VISIBILITY_KEYS
 
 __all__ = ["SyntheticSource", "SyntheticDataError"]
 
@@ -100,6 +100,7 @@ class SyntheticSource:
             "index": np.int64(index),
             "gt_pose": lab["gt_pose"][index],
             "gt_betas": lab["gt_betas"][index],
+            **({"visible": lab["visible"][index]} if "visible" in lab else {}),
         }
 
 
@@ -138,8 +139,10 @@ def _read_labels(path: str) -> dict:
     except Exception as err:  # zip / format errors come in many types
         raise SyntheticDataError(f"{path}: cannot read labels ({type(err).__name__}: {err})") from None
     n = None
-    for key, (shape, dtype) in LABEL_KEYS.items():
+    for key, (shape, dtype) in {**LABEL_KEYS, **VISIBILITY_KEYS}.items():
         if key not in data:
+            if key in VISIBILITY_KEYS:  # validated where present (generator 2.0 writes them)
+                continue
             raise SyntheticDataError(f"{path}: missing key '{key}'")
         arr = data[key]
         if arr.shape[1:] != shape:
@@ -153,6 +156,9 @@ def _read_labels(path: str) -> dict:
         if arr.dtype.kind == "f" and not np.isfinite(arr).all():
             bad = int(np.nonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(1))[0][0])
             raise SyntheticDataError(f"{path}: key '{key}': non-finite values (first at frame {bad})")
+    area = data.get("region_area", np.zeros((0, 1), np.float32))
+    if len(area) and (area.min() < 0 or area.sum(axis=1).max() > 1 + 1e-5):
+        raise SyntheticDataError(f"{path}: key 'region_area': shares of the image circle must be >= 0 and sum to at most 1")
     act = data["action"]
     if len(act) and (act.min() < 0 or act.max() >= len(ACTIONS)):
         raise SyntheticDataError(f"{path}: key 'action': values must index ACTIONS (0..{len(ACTIONS) - 1})")

@@ -2,9 +2,16 @@
 
     labels, jobs = build_split(cfg, "train", model)   # LABEL_KEYS arrays, per-frame render jobs
 
-Each subject (body shape, motion style, rig, clothing colours) and each sequence (action,
-phase, walk) is drawn from a generator seeded by ``cfg.seed`` and its own indices, so a split
-does not depend on the others or on how many processes render it.
+Each subject (body shape, motion style, rig) and each sequence (action, phase, walk, and the
+appearance: clothing, skin, and in render.sample_scene the room and its lighting) is drawn
+from a generator seeded by ``cfg.seed`` and its own indices, so a split does not depend on the
+others or on how many processes render it. Appearance is per sequence, not per subject, so
+that a network cannot recognise a wearer by their clothes.
+
+Visibility labels come from the renderer's z-buffer (:func:`region_areas`,
+:func:`joint_visibility`): each face of the mesh belongs to the SMPL joint with the largest
+summed skinning weight over its vertices (the bone it follows: joint 1, the left hip, is the
+left thigh), and each joint to one of ``BODY_REGIONS`` (``REGION_JOINTS``).
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import smpl
-from ...camera import camera_from_dict, default_egocentric_ocam
+from ...camera import camera_from_dict, egopw_camera
 from ...config import SynthConfig
 from ...smpl.skeletons import SMPL_PARENTS, SMPL_TO_MO2CAP2
 from ..records import ACTIONS
@@ -26,6 +33,21 @@ from . import motion, render, rig
 SPLITS = ("train", "val", "test")
 #: Split -> the code that seeds its generators.
 SPLIT_CODE = {"train": 1, "val": 2, "test": 3}
+
+#: The regions of ``region_area``, in its column order.
+BODY_REGIONS = ("torso", "arms", "thighs", "shins_feet")
+#: Region -> the SMPL skinning joints (bones) it is made of. The head (joint 15) is not drawn:
+#: it is behind and around the lens, which a real rig does not see.
+REGION_JOINTS = {
+    "torso": (0, 3, 6, 9, 12, 13, 14),  # pelvis, the three spine bones, neck, collar bones
+    "arms": (16, 17, 18, 19, 20, 21, 22, 23),  # upper arms, forearms, hands, fingers
+    "thighs": (1, 2),  # the bones from the hips to the knees
+    "shins_feet": (4, 5, 7, 8, 10, 11),  # knees to ankles, feet, toes
+}
+#: Regions of the legs from the hips down.
+LEG_REGIONS = ("thighs", "shins_feet")
+#: Actions whose frames count as standing in the rig figures (every action but squatting).
+STANDING_ACTIONS = tuple(a for a in ACTIONS if a != "squatting")
 
 #: key -> (per-frame shape, dtype) of labels.npz.
 LABEL_KEYS = {
@@ -42,12 +64,20 @@ LABEL_KEYS = {
     "sequence": ((), np.int32),
     "camera_pitch_deg": ((), np.float32),
 }
+#: key -> (per-frame shape, dtype) of the visibility labels, which the generator writes since
+#: version 2.0 (from the renderer's z-buffer); a reader validates them where present.
+VISIBILITY_KEYS = {
+    # share of the image circle's pixels covered by each of BODY_REGIONS
+    "region_area": ((len(BODY_REGIONS),), np.float32),
+    # per Mo2Cap2 joint: inside the image circle and not hidden behind another body part
+    "visible": ((len(SMPL_TO_MO2CAP2),), np.bool_),
+}
 
 
 def full_camera(cfg: SynthConfig):
-    """The full sensor of the synthetic rig: ``cfg.camera``, else the EgoPW-like default."""
+    """The full sensor of the synthetic rig: ``cfg.camera``, else the real EgoPW calibration."""
     if cfg.camera is None:
-        return default_egocentric_ocam()
+        return egopw_camera()
     return camera_from_dict(cfg.camera, "synth.camera")
 
 
@@ -66,11 +96,19 @@ def frame_camera(cfg: SynthConfig):
 
 @dataclasses.dataclass(frozen=True)
 class Subject:
+    """A wearer: what stays the same over all their sequences."""
+
     index: int
     betas: np.ndarray
     style: motion.SubjectStyle
     rig: rig.Rig
-    palette: dict  # region -> RGB in [0, 1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Appearance:
+    """What the wearer looks like in one sequence (drawn per sequence, see the module doc)."""
+
+    palette: dict  # "skin" / "shirt" / "trousers" / "shoes" -> RGB in [0, 1]
     long_sleeves: bool
     long_trousers: bool
 
@@ -80,6 +118,17 @@ _SKIN_TONES = np.array([[0.96, 0.80, 0.69], [0.90, 0.70, 0.56], [0.78, 0.57, 0.4
 
 def make_subject(cfg: SynthConfig, index: int) -> Subject:
     rng = np.random.default_rng([cfg.seed, 0, index])
+    return Subject(
+        index=index,
+        betas=motion.sample_betas(rng),
+        style=motion.sample_style(rng),
+        rig=rig.sample_rig(rng, cfg.rig_offset_m, cfg.rig_pitch_deg, cfg.rig_jitter_m, cfg.rig_jitter_deg, cfg.rig_roll_deg),
+    )
+
+
+def sequence_appearance(cfg: SynthConfig, split: str, sequence: int) -> Appearance:
+    """Clothing and skin of one sequence of a split (seeded by the split and the sequence id)."""
+    rng = np.random.default_rng([cfg.seed, SPLIT_CODE[split], 5, sequence])
     tone = rng.uniform(0, len(_SKIN_TONES) - 1)
     lo = int(tone)
     skin = _SKIN_TONES[lo] * (1 - (tone - lo)) + _SKIN_TONES[min(lo + 1, len(_SKIN_TONES) - 1)] * (tone - lo)
@@ -91,15 +140,17 @@ def make_subject(cfg: SynthConfig, index: int) -> Subject:
         "trousers": trousers[int(rng.integers(len(trousers)))] * rng.uniform(0.85, 1.15),
         "shoes": shoes[int(rng.integers(len(shoes)))],
     }
-    return Subject(
-        index=index,
-        betas=motion.sample_betas(rng),
-        style=motion.sample_style(rng),
-        rig=rig.sample_rig(rng, cfg.rig_offset_m, cfg.rig_pitch_deg, cfg.rig_jitter_m, cfg.rig_jitter_deg, cfg.rig_roll_deg),
+    return Appearance(
         palette={k: np.clip(np.asarray(v, np.float32), 0, 1) for k, v in palette.items()},
         long_sleeves=bool(rng.random() < 0.5),
         long_trousers=bool(rng.random() < 0.75),
     )
+
+
+def sequence_scene(cfg: SynthConfig, split: str, sequence: int) -> render.Scene:
+    """The room and lighting of one sequence of a split (``render.sample_scene``)."""
+    rng = np.random.default_rng([cfg.seed, SPLIT_CODE[split], 3, sequence])
+    return render.sample_scene(rng, cfg.render.ambient, cfg.render.exposure)
 
 
 def vertex_regions(model) -> np.ndarray:
@@ -107,17 +158,77 @@ def vertex_regions(model) -> np.ndarray:
     return np.asarray(model.weights).argmax(axis=1)
 
 
+def face_joints(model, faces) -> np.ndarray:
+    """(F,) the SMPL joint each face follows: the largest skinning weight summed over its vertices."""
+    return np.asarray(model.weights)[np.asarray(faces)].sum(axis=1).argmax(axis=1)
+
+
+def joint_region_index() -> np.ndarray:
+    """(24,) SMPL joint -> index into BODY_REGIONS (-1 for the head, which is not drawn)."""
+    table = np.full(len(SMPL_PARENTS), -1, np.int64)
+    for r, name in enumerate(BODY_REGIONS):
+        table[list(REGION_JOINTS[name])] = r
+    return table
+
+
+def own_limb_table() -> np.ndarray:
+    """(15, 24) bool: for each Mo2Cap2 joint, the SMPL bones whose surface counts as its own:
+    the bone it starts, its parent's bone (it is their junction) and its children's bones.
+    The left knee's own surface is the left thigh and the left shin."""
+    table = np.zeros((len(SMPL_TO_MO2CAP2), len(SMPL_PARENTS)), bool)
+    for i, j in enumerate(SMPL_TO_MO2CAP2):
+        table[i, j] = True
+        if SMPL_PARENTS[j] >= 0:
+            table[i, SMPL_PARENTS[j]] = True
+        table[i, [c for c, parent in enumerate(SMPL_PARENTS) if parent == j]] = True
+    return table
+
+
+def region_areas(face_image: np.ndarray, face_region: np.ndarray, circle: np.ndarray) -> np.ndarray:
+    """(R,) float32 share of the image circle covered by each of BODY_REGIONS.
+
+    face_image: (H, W) visible face per pixel, -1 for background (``Fragments.face``);
+    face_region: (F,) region index per face (-1: counted in none); circle: (H, W) bool.
+    """
+    region = np.where(face_image >= 0, face_region[np.maximum(face_image, 0)], -1)[circle]
+    counts = np.bincount(region[region >= 0], minlength=len(BODY_REGIONS))[: len(BODY_REGIONS)]
+    return (counts / max(int(circle.sum()), 1)).astype(np.float32)
+
+
+def joint_visibility(frag, camera, joints_cam: np.ndarray, face_joint: np.ndarray, own=None) -> np.ndarray:
+    """(15,) bool: each Mo2Cap2 joint is inside the image circle and the first surface on the
+    ray to it is its own limb (``own_limb_table``), no surface, or a surface behind it.
+
+    frag: the z-buffer (``raster.Fragments``) through ``camera``; joints_cam: (15, 3) metres,
+    camera frame; face_joint: (F,) the joint each face follows (``face_joints``).
+    """
+    own = own_limb_table() if own is None else own
+    joints_cam = np.asarray(joints_cam, np.float64)
+    dist = np.linalg.norm(joints_cam, axis=-1)
+    uv = camera.project(joints_cam)
+    # The angle test too: a point straight behind the lens projects onto the image centre.
+    in_field = joints_cam[:, 2] >= np.cos(camera.max_angle) * dist
+    inside = np.asarray(camera.in_image_circle(uv)) & np.isfinite(uv).all(-1) & in_field
+    px = np.clip(np.round(np.nan_to_num(uv[:, 0])).astype(np.int64), 0, camera.width - 1)
+    py = np.clip(np.round(np.nan_to_num(uv[:, 1])).astype(np.int64), 0, camera.height - 1)
+    face = frag.face[py, px]
+    surface_joint = face_joint[np.maximum(face, 0)]
+    own_surface = own[np.arange(len(own)), surface_joint]
+    behind = frag.depth[py, px] >= dist
+    return inside & ((face < 0) | own_surface | behind)
+
+
 def default_model():
     """The procedural default body (``smpl.load_default()``)."""
     return smpl.load_default()
 
 
-def vertex_colors(subject: Subject, regions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def vertex_colors(appearance: Appearance, regions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(V, 3) colours: skin / shirt / trousers / shoes by skinning region, with fabric noise."""
-    p = subject.palette
+    p = appearance.palette
     part = np.full(len(regions), "skin", dtype=object)
-    shirt = [3, 6, 9, 13, 14, 16, 17] + ([18, 19] if subject.long_sleeves else [])
-    trousers = [0, 1, 2] + ([4, 5] if subject.long_trousers else [])
+    shirt = [3, 6, 9, 13, 14, 16, 17] + ([18, 19] if appearance.long_sleeves else [])
+    trousers = [0, 1, 2] + ([4, 5] if appearance.long_trousers else [])
     part[np.isin(regions, shirt)] = "shirt"
     part[np.isin(regions, trousers)] = "trousers"
     part[np.isin(regions, [7, 8, 10, 11])] = "shoes"
@@ -202,7 +313,7 @@ def build_split(cfg: SynthConfig, split: str, model, chunk: int = 256):
         rng = np.random.default_rng([cfg.seed, SPLIT_CODE[split], 1, seq])
         t0 = rng.uniform(0, 10)
         t = t0 + np.arange(m) / cfg.fps
-        ang = motion.action_angles(ACTIONS[a], t, subjects[s].style, rng)
+        ang = motion.action_angles(ACTIONS[a], t, subjects[s].style, rng, cfg.neck_flexion_deg)
         pose = motion.angles_to_pose(ang)
         poses.append(pose)
         betas.append(np.repeat(subjects[s].betas[None], m, 0))
@@ -273,6 +384,7 @@ def build_split(cfg: SynthConfig, split: str, model, chunk: int = 256):
             "world_from_camera": cam_R[i],
             "camera_position": cam_p[i],
             "vertices_world": verts_w[i].astype(np.float32),
+            "joints15_cam": joints_c[i, list(SMPL_TO_MO2CAP2)],
             "shadow_center": joints_w[i, 0, [0, 2]],
         }
         for i in range(n)
@@ -285,4 +397,4 @@ def model_num_vertices(model) -> int:
 
 
 def empty_labels():
-    return {k: np.zeros((0,) + shape, dtype) for k, (shape, dtype) in LABEL_KEYS.items()}
+    return {k: np.zeros((0,) + shape, dtype) for k, (shape, dtype) in {**LABEL_KEYS, **VISIBILITY_KEYS}.items()}

@@ -356,7 +356,8 @@ def _wobble(t, rng, amp_deg):
 
 
 def action_angles(
-    action: str, t: np.ndarray, style: SubjectStyle, rng: np.random.Generator
+    action: str, t: np.ndarray, style: SubjectStyle, rng: np.random.Generator,
+    neck_flexion_deg: tuple[float, float] = (-5.0, 15.0),
 ) -> np.ndarray:
     """Joint angles (T, 24, 3) radians for the body (mirrored, clipped to :data:`LIMITS`).
 
@@ -365,6 +366,8 @@ def action_angles(
       t: (T,) times in seconds; the speed of the style scales them.
       style: the subject's :class:`SubjectStyle`.
       rng: source of the per-sequence randomness (phase, frequency, variant).
+      neck_flexion_deg: (lo, hi) range of the sequence's forward bow of the neck (head
+        posture: positive looks down).
     """
     if action not in _ACTION_FNS:
         raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
@@ -373,7 +376,7 @@ def action_angles(
     deg = _ACTION_FNS[action](t, style, params, rng)
     deg = deg + _wobble(t, rng, style.wobble_deg)
     # Head and neck: a wearer mostly looks ahead and a little down, with slow glances.
-    deg[:, 12, 0] += rng.uniform(-5, 15)
+    deg[:, 12, 0] += rng.uniform(*neck_flexion_deg)
     deg[:, 15, 1] += 12 * np.sin(2 * np.pi * rng.uniform(0.05, 0.2) * t + rng.uniform(0, 6.3))
     deg[:, 0, 1] += rng.uniform(-180, 180)  # heading in the room
     rad = mirror_angles(np.radians(deg))
