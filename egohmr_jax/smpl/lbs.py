@@ -294,6 +294,11 @@ def _forward_flat_stacked(model: SMPLModel, dtype, betas, rots, transl):
     rest = _rest_joints_flat(model, betas[:, :num], dtype)
     world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
     vertices = _skin_planar(model, dtype, world_rot, world_pos, rest, v_posed)
+    return _translated(vertices, world_rot, world_pos, transl)
+
+
+def _translated(vertices, world_rot, world_pos, transl):
+    """(vertices, joints, transforms) of a flat batch, moved by transl (N, 3) | None."""
     joints = world_pos
     if transl is not None:
         vertices = vertices + transl[:, None, :]
@@ -335,12 +340,7 @@ def _forward_flat_official(model: SMPLModel, dtype, betas, rots, transl):
 
     world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
     vertices = _skin(model, dtype, world_rot, world_pos, rest, v_posed)
-
-    joints = world_pos
-    if transl is not None:
-        vertices = vertices + transl[:, None, :]
-        joints = joints + transl[:, None, :]
-    return vertices, joints, _homogeneous(world_rot, joints)
+    return _translated(vertices, world_rot, world_pos, transl)
 
 
 def _homogeneous(rot_part, trans_part):
