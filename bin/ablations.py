@@ -8,16 +8,29 @@ One seed cannot tell a 2 mm ablation effect from the seed's own noise; the table
     python bin/ablations.py                          # 6 configs x 3 seeds, ~45 minutes on 2 cores
     python bin/ablations.py --seeds 0 --no-write     # one seed, print only
     python bin/ablations.py --table-only             # re-make the table from finished runs
+    python bin/ablations.py --jobs 2                 # two runs at a time, each on its own core
 
-Runs go to ``RUNS/seed<S>/<config>`` (default runs/ablations); a run whose evaluation report
-exists is not repeated, an interrupted one resumes. The synthetic set is rendered once into
+Learning curves (``--curve STEP ...``): each config trained once per seed to the largest STEP,
+with a checkpoint kept at every STEP, and each of those checkpoints evaluated; the table and
+picture go to docs/learning_curves.md:
+
+    python bin/ablations.py --curve 500 1000 2000 3000 4000 5000 \
+        --configs synthetic_tiny paper_diffusion_tiny --jobs 2
+
+Runs go to ``RUNS/seed<S>/<config>`` (default runs/ablations, runs/curves with --curve); a run
+whose evaluation reports exist is not repeated, an interrupted one resumes. With ``--jobs N``
+the runs go N at a time, each pinned to one core (on 2 cores, two pinned tiny trainings ran
+at 3.6 steps/s each against 3.75 for one using both), each logging to RUN/ablations.log. The synthetic set is rendered once into
 ``--data`` (default data/synthetic_tiny) unless it is there already.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import math
 import os
+import queue
 import statistics
 import subprocess
 import sys
@@ -48,6 +61,10 @@ LABELS = {
     "ablation_no_local_diffusion": "w/o L_l^diff",
     "ablation_no_param_loss": "w/o L^pm",
     "baseline_regression": "direct regression",
+    "paper_diffusion_tiny": "paper's diffusion (eps, paper schedule)",
+}
+CURVE_LABELS = {
+    "synthetic_tiny": "demo's diffusion (x0, linear to 0.5)",
 }
 SEEDS = (0, 1, 2)
 SPLIT = "test"
@@ -61,26 +78,97 @@ def run_dir(runs: Path, seed: int, config: str) -> Path:
 EGOHMR = (sys.executable, str(ROOT / "bin" / "egohmr"))
 
 
-def plan(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR) -> list[list[str]]:
-    """The commands still to run, in order: the synthetic set if missing, then per seed and
-    config a training (a resume where one was started) and an evaluation. ``overrides``
-    (KEY=VALUE) go to every new training."""
-    commands = []
+def curve_stem(step: int) -> str:
+    """The report `egohmr evaluate --step` writes for a learning curve's point."""
+    return f"eval_{SPLIT}_step{step}"
+
+
+def plan_runs(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR,
+              curve=()) -> tuple[list[list[str]], list[tuple[Path, list[list[str]]]]]:
+    """(setup, chains): the command that renders the synthetic set if it is missing, and per
+    seed and config still unfinished its run directory and the commands to run in order: a training (a resume where
+    one was started), then the evaluation (of every `curve` step's checkpoint, with `curve`).
+    ``overrides`` (KEY=VALUE) go to every new training."""
+    setup = []
     if not (data / "train").is_dir():
-        commands.append([*egohmr, "synth", "--config", CONFIGS[0], "--out", str(data)])
+        setup.append([*egohmr, "synth", "--config", CONFIGS[0], "--out", str(data)])
+    curve = sorted(set(curve))
+    if curve:
+        every = math.gcd(*curve)
+        # The schedules run to the last step; every curve step keeps its checkpoint.
+        overrides = (f"train.num_steps={curve[-1]}", f"train.checkpoint_every={every}",
+                     f"train.keep_checkpoints={curve[-1] // every}", *overrides)
+    chains = []
     for seed in seeds:
         for config in configs:
             workdir = run_dir(runs, seed, config)
-            if (workdir / f"eval_{SPLIT}.json").is_file():
+            missing = [s for s in curve if not (workdir / f"{curve_stem(s)}.json").is_file()]
+            if (missing == []) if curve else (workdir / f"eval_{SPLIT}.json").is_file():
                 continue
             if (workdir / "config.yaml").is_file():
-                commands.append([*egohmr, "train", "--workdir", str(workdir), "--resume"])
+                chain = [[*egohmr, "train", "--workdir", str(workdir), "--resume"]]
             else:
-                commands.append([*egohmr, "train", "--config", config, "--workdir", str(workdir),
-                                 "--set", f"train.seed={seed}", "--set", f"data.root={data}",
-                                 *(arg for kv in overrides for arg in ("--set", kv))])
-            commands.append([*egohmr, "evaluate", str(workdir), "--split", SPLIT])
-    return commands
+                chain = [[*egohmr, "train", "--config", config, "--workdir", str(workdir),
+                          "--set", f"train.seed={seed}", "--set", f"data.root={data}",
+                          *(arg for kv in overrides for arg in ("--set", kv))]]
+            evaluate = [*egohmr, "evaluate", str(workdir), "--split", SPLIT]
+            chain.append([*evaluate, "--step", *map(str, missing)] if curve else evaluate)
+            chains.append((workdir, chain))
+    return setup, chains
+
+
+def plan(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR, curve=()) -> list[list[str]]:
+    """Every command still to run, in the order one job runs them (see `plan_runs`)."""
+    setup, chains = plan_runs(runs, data, configs, seeds, overrides, egohmr, curve)
+    return setup + [command for _, chain in chains for command in chain]
+
+
+def _pinned_to(cpu: int):
+    return lambda: os.sched_setaffinity(0, {cpu})
+
+
+def run_chains(chains, jobs: int) -> int:
+    """Run the (workdir, commands) chains, `jobs` at a time, each on its own core when jobs > 1
+    (its output to RUN/ablations.log); the first non-zero exit status, after the running chains
+    end (no chain starts after one failed)."""
+    if jobs <= 1:
+        commands = [command for _, chain in chains for command in chain]
+        for i, command in enumerate(commands, 1):
+            print(f"[{i}/{len(commands)}] {' '.join(command)}", flush=True)
+            code = subprocess.run(command).returncode
+            if code:
+                print(f"ablations: exit status {code} from: {' '.join(command)}", file=sys.stderr)
+                return code
+        return 0
+    cpus = queue.Queue()
+    for cpu in sorted(os.sched_getaffinity(0))[:jobs]:
+        cpus.put(cpu)
+    failed = []
+
+    def run(workdir_and_chain) -> None:
+        workdir, chain = workdir_and_chain
+        cpu = cpus.get()
+        try:
+            if failed:
+                return
+            workdir.mkdir(parents=True, exist_ok=True)
+            with open(workdir / "ablations.log", "a") as log:
+                for command in chain:
+                    print(f"[cpu {cpu}] {' '.join(command)}", flush=True)
+                    code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT,
+                                          preexec_fn=_pinned_to(cpu)).returncode
+                    if code:
+                        print(f"ablations: exit status {code} from: {' '.join(command)} "
+                              f"(see {workdir / 'ablations.log'})", file=sys.stderr)
+                        failed.append(code)
+                        return
+            print(f"[cpu {cpu}] done: {workdir}", flush=True)
+        finally:
+            cpus.put(cpu)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(run, chains))
+    return failed[0] if failed else 0
 
 
 def _cell(values: list) -> str:
@@ -215,51 +303,161 @@ def document(summary: dict, seeds, data: Path, minutes: float | None, overrides=
     ])
 
 
+def summarize_curve(runs: Path, configs, seeds, steps) -> dict:
+    """{config: {step: {"a" | "lower": [value per seed]}}} from the curve's reports.
+
+    Raises FileNotFoundError naming the first report that is missing.
+    """
+    out = {}
+    for config in configs:
+        out[config] = {}
+        for step in sorted(steps):
+            per = {"a": [], "lower": []}
+            for seed in seeds:
+                report = read_report(run_dir(runs, seed, config) / f"{curve_stem(step)}.json")
+                per["a"].append(report["protocols"]["mean_of_samples"]["pa_mpjpe_mm"])
+                per["lower"].append(report["body_parts"]["lower"]["pa_mpjpe_mm"])
+            out[config][step] = per
+    return out
+
+
+def curve_table(curve: dict) -> str:
+    """Markdown: per step, each config's PA-MPJPE (a) whole and lower body (mean ± sd over
+    seeds), and each later config minus the first, paired by seed."""
+    configs = list(curve)
+    base = curve[configs[0]]
+    head = ["step"]
+    for config in configs:
+        head += [f"`{config}` PA (a)", "lower"]
+    for config in configs[1:]:
+        head += [f"`{config}` - `{configs[0]}`, per seed", "lower, per seed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * (1 + 2 * len(configs)) + "---|---|" * (len(configs) - 1)]
+    for step in base:
+        row = [str(step)]
+        for config in configs:
+            row += [_cell(curve[config][step]["a"]), _cell(curve[config][step]["lower"])]
+        for config in configs[1:]:
+            row += [_paired(curve[config][step]["a"], base[step]["a"]),
+                    _paired(curve[config][step]["lower"], base[step]["lower"])]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curve(curve: dict, path: Path) -> None:
+    """PA-MPJPE (a) against training steps, whole body and lower body: mean ± sd over seeds
+    per config, one dot per seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=120)
+    colours = ("#468", "#b52", "#393", "#747")
+    for ax, measure, title in zip(axes, ("a", "lower"), ("whole body", "lower body (8 joints)")):
+        for colour, (config, points) in zip(colours, curve.items()):
+            steps = list(points)
+            means = [statistics.fmean(points[s][measure]) for s in steps]
+            sds = [statistics.stdev(points[s][measure]) if len(points[s][measure]) > 1 else 0.0 for s in steps]
+            ax.plot(steps, means, "-s", color=colour, markersize=4,
+                    label=CURVE_LABELS.get(config, LABELS.get(config, config)))
+            ax.fill_between(steps, [m - d for m, d in zip(means, sds)], [m + d for m, d in zip(means, sds)],
+                            color=colour, alpha=0.15, linewidth=0)
+            for step in steps:
+                values = points[step][measure]
+                ax.plot([step] * len(values), values, "o", color=colour, markersize=2.5, alpha=0.6)
+        ax.set_title(title)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("PA-MPJPE (a), mm")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def curve_document(curve: dict, seeds, data: Path, minutes: float | None, overrides=(),
+                   image: str | None = None) -> str:
+    configs = list(curve)
+    steps = list(curve[configs[0]])
+    took = f", {minutes:.0f} minutes of training and evaluation" if minutes else ""
+    return "\n".join([
+        "# Learning curves on the synthetic benchmark",
+        "",
+        f"`python bin/ablations.py --curve {' '.join(map(str, steps))} --configs {' '.join(configs)}`:"
+        f" each config trained with seeds {', '.join(map(str, seeds))} (`train.seed`) for {steps[-1]} steps"
+        f" on `{data}` (learning-rate schedule over the whole {steps[-1]} steps), its checkpoints at"
+        f" steps {', '.join(map(str, steps))} evaluated with K = 10 samples per frame on the test split"
+        " (subjects unseen in training; sampling seed fixed). PA-MPJPE (a) in mm on the 15 Mo2Cap2"
+        " joints and on the 8 lower-body ones; mean ± standard deviation over the training seeds.",
+        "",
+        *([f"Overrides in every training: {', '.join(f'`{kv}`' for kv in overrides)}.", ""] if overrides else []),
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores{took}; {time.strftime('%Y-%m-%d', time.gmtime())}.",
+        "",
+        *(f"- `{c}`: {CURVE_LABELS.get(c, LABELS.get(c, c))}" for c in configs),
+        "",
+        curve_table(curve),
+        *([f"![PA-MPJPE against training steps]({image})", ""] if image else []),
+        "A point before the last step is that run's checkpoint part-way through its schedule, not"
+        " the end of a shorter training. Last columns: the row's config minus the first, trained"
+        " with the same seed (same initialisation and data order); negative = better than the first.",
+        "",
+    ])
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=Path, default=Path("runs/ablations"))
+    parser.add_argument("--runs", type=Path, help="run root (default runs/ablations, runs/curves with --curve)")
     parser.add_argument("--data", type=Path, default=Path("data/synthetic_tiny"))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS),
-                        help="the first is the reference row")
+    parser.add_argument("--configs", nargs="+", help="the first is the reference row (default: the ablation"
+                        " study; with --curve: synthetic_tiny paper_diffusion_tiny)")
+    parser.add_argument("--curve", type=int, nargs="+", metavar="STEP",
+                        help="learning curves: train to the largest STEP, evaluate the checkpoint at each")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at a time, each pinned to one core")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key in every training (repeatable)")
     parser.add_argument("--table-only", action="store_true", help="only make the table from finished runs")
     parser.add_argument("--dry-run", action="store_true", help="print the commands still to run")
     parser.add_argument("--no-write", action="store_true", help="print the table only")
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "ablations.md")
+    parser.add_argument("--out", type=Path, help="document (default docs/ablations.md, docs/learning_curves.md)")
     args = parser.parse_args(argv)
+    if args.curve and min(args.curve) < 1:
+        parser.error(f"--curve steps must be positive, got {args.curve}")
+    curve = sorted(set(args.curve or ()))
+    runs = args.runs or Path("runs/curves" if curve else "runs/ablations")
+    configs = args.configs or (["synthetic_tiny", "paper_diffusion_tiny"] if curve else list(CONFIGS))
+    out = args.out or ROOT / "docs" / ("learning_curves.md" if curve else "ablations.md")
 
-    commands = [] if args.table_only else plan(args.runs, args.data, args.configs, args.seeds, args.set)
+    setup, chains = ([], []) if args.table_only else plan_runs(runs, args.data, configs, args.seeds, args.set,
+                                                              curve=curve)
     if args.dry_run:
-        for command in commands:
+        for command in setup + [command for _, chain in chains for command in chain]:
             print(" ".join(command))
-        if not commands:
+        if not setup and not chains:
             print("nothing to run: every report is there")
         return 0
     start = time.perf_counter()
-    for i, command in enumerate(commands, 1):
-        print(f"[{i}/{len(commands)}] {' '.join(command)}", flush=True)
-        code = subprocess.run(command).returncode
-        if code:
-            print(f"ablations: exit status {code} from: {' '.join(command)}", file=sys.stderr)
-            return code
-    minutes = (time.perf_counter() - start) / 60 if commands else None
+    code = run_chains([(args.data, setup)], 1) or run_chains(chains, args.jobs)
+    if code:
+        return code
+    minutes = (time.perf_counter() - start) / 60 if setup or chains else None
     try:
-        summary = summarize(args.runs, args.configs, args.seeds)
+        summary = summarize_curve(runs, configs, args.seeds, curve) if curve else summarize(runs, configs, args.seeds)
     except FileNotFoundError as err:
         print(f"ablations: {err}", file=sys.stderr)
         return 2
+    make, draw = (curve_document, plot_curve) if curve else (document, plot)
     if args.no_write:
-        print(document(summary, args.seeds, args.data, minutes, args.set))
+        print(make(summary, args.seeds, args.data, minutes, args.set))
         return 0
-    image = args.out.parent / "images" / f"{args.out.stem}.png"
-    plot(summary, image)
-    text = document(summary, args.seeds, args.data, minutes, args.set, image=f"images/{image.name}")
+    image = out.parent / "images" / f"{out.stem}.png"
+    draw(summary, image)
+    text = make(summary, args.seeds, args.data, minutes, args.set, image=f"images/{image.name}")
     print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(f"wrote {args.out} and {image}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out} and {image}")
     return 0
 
 

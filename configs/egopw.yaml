@@ -24,6 +24,12 @@ data:
   normalize: minmax
   reduced_decode: true  # half-size JPEG decode: ~1.6x input frames/s, ~1 grey level (docs/benchmarks.md, Input pipeline)
   worker_count: 4
+# Diffusion: the paper's setting (schema defaults: eps prediction, the paper's schedule, Eq. 7
+# as printed). On the synthetic benchmark (docs/learning_curves.md, tiny model, 3 seeds) it
+# trails the demo's x0 / linear-0.5 setting by 72 mm PA-MPJPE (a) at 500 steps but only 6.2 mm
+# at 5,000, is ahead on the lower body from 4,000 steps (-3.9 mm at 5,000) and on the samples'
+# mean, protocol (b) (92.8 vs 98.7 mm), while the demo's setting stops improving after
+# 2,000-3,000 steps. A real run is tens of thousands of steps, so it keeps the paper's setting.
 model: {}               # the schema defaults are the paper-size model
 loss: {}                # the schema defaults are the authors' loss weights
 train:

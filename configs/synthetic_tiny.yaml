@@ -48,7 +48,9 @@ model:
   #   the same, x0 prediction, no clip                                       102.7 / 102.6
   # With the paper's alpha_bar_T ~ 0.90 the chain starts far from anything the noise loss
   # trains on, and eps prediction needs eps gains of ~100 near t = 1; predicting the clean pose
-  # lets a short training reach a sharp, accurate sampler.
+  # lets a short training reach a sharp, accurate sampler. Learning curves to 5,000 steps over
+  # 3 seeds (docs/learning_curves.md, `paper_diffusion_tiny`): the paper's setting is 50-70 mm
+  # behind up to 1,000 steps and 6 mm behind at 5,000, so the demo's 800 steps keep x0.
   schedule: linear
   beta_end: 0.5
   variance: posterior

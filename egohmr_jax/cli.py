@@ -172,6 +172,17 @@ def cmd_evaluate(args) -> int:
     if args.pck_threshold is not None:
         overrides.append(f"eval.pck_threshold_mm={args.pck_threshold}")
     cfg = read_config(args.run, overrides)
+    if args.step:
+        if args.mean_pose:
+            raise UsageError("--mean-pose scores no checkpoint: give it without --step")
+        for step in args.step:  # one process: the sampler compiles once for every step
+            report = ev.evaluate(cfg, args.run, split=args.split, num_samples=args.samples, seed=args.seed,
+                                 progress=not args.quiet, step=step)
+            figures = ", ".join(f"{name} {report['summary'][key]:.1f} mm"
+                                for name, key in (("PA-MPJPE", "pa_mpjpe_mm"), ("MPJPE", "mpjpe_mm"))
+                                if report["summary"].get(key) is not None)
+            _say(f"step {report['step']}: {figures} -> {Path(args.run) / f'eval_{args.split}_step{step}.md'}")
+        return 0
     report = ev.evaluate(cfg, args.run, split=args.split, num_samples=args.samples, seed=args.seed,
                          progress=not args.quiet)
     _say(report_markdown(report))
@@ -444,6 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="split role or name (default: test)")
     p.add_argument("--samples", "-k", type=int, metavar="K", help="samples per frame (default: eval.num_samples)")
     p.add_argument("--seed", type=int, help="seed of the sample keys (default: eval.seed)")
+    p.add_argument("--step", type=int, nargs="+", metavar="STEP",
+                   help="evaluate these checkpoints instead of the newest, each to RUN/eval_SPLIT_stepSTEP.md")
     p.add_argument("--mean-pose", action="store_true", help="also score the mean-pose baseline")
     p.add_argument("--pck-threshold", type=float, metavar="MM",
                    help="3D PCK threshold in mm after PA alignment (default: eval.pck_threshold_mm, 150)")

@@ -371,11 +371,13 @@ def evaluate_variables(cfg, model, variables, source, *, num_samples: int, seed:
 
 
 def evaluate(cfg, workdir, *, split: str = "test", num_samples: int | None = None,
-             seed: int | None = None, progress: bool = True) -> dict:
+             seed: int | None = None, progress: bool = True, step: int | None = None) -> dict:
     """Evaluate a run's latest readable checkpoint (or cfg.eval.checkpoint_step) on a split.
 
     K = num_samples or cfg.eval.num_samples samples per image; keys from `seed` or
-    cfg.eval.seed. Writes workdir/eval_<split>.md and .json and returns the report:
+    cfg.eval.seed. Writes workdir/eval_<split>.md and .json and returns the report; with
+    `step`, evaluates that checkpoint and writes eval_<split>_step<step>.md / .json instead (a
+    learning curve's points, beside the run's own report). The report:
       summary {pa_mpjpe_mm, mpjpe_mm, ba_mpjpe_mm, spread_mm, pck, pck_auc, pck_threshold_mm}
         (protocol (a), the paper's; PCK and its AUC in percent)
       protocols {mean_of_samples | sample_mean | best_of_k: {pa_mpjpe_mm, mpjpe_mm, ba_mpjpe_mm,
@@ -395,7 +397,8 @@ def evaluate(cfg, workdir, *, split: str = "test", num_samples: int | None = Non
     """
     num_samples = int(num_samples or cfg.eval.num_samples)
     seed = cfg.eval.seed if seed is None else int(seed)
-    variables, step = runs.restore_variables(workdir, cfg, cfg.eval.checkpoint_step)
+    stem = f"eval_{split}" if step is None else f"eval_{split}_step{int(step)}"
+    variables, step = runs.restore_variables(workdir, cfg, cfg.eval.checkpoint_step if step is None else step)
     # No weak label is read: a run's saved config may name another dataset's file.
     source = data.make_source(cfg.data, split, weak_labels=False)
     report = evaluate_variables(cfg, build_model(cfg), variables, source,
@@ -404,7 +407,7 @@ def evaluate(cfg, workdir, *, split: str = "test", num_samples: int | None = Non
     report = {"name": Path(workdir).name, "split": split, "step": int(step), "seed": seed,
               **report}
     if jax.process_index() == 0:
-        runs.write_report(workdir, report, f"eval_{split}")
+        runs.write_report(workdir, report, stem)
     return report
 
 

@@ -55,6 +55,13 @@ def make_records(n=8, seed=0):
             for i in range(n)]
 
 
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: one worker per core, at most 4. Every worker is a JAX process that compiles
+    its own programs (with `--dist loadscope` a module's fixtures are built in one worker), so
+    past a few workers they cost memory more than they save time."""
+    return min(4, len(os.sched_getaffinity(0)))
+
+
 @pytest.fixture(scope="session")
 def xla_cache_dir():
     return XLA_CACHE_DIR

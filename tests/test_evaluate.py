@@ -52,7 +52,8 @@ def trained_run(tmp_path_factory, persistent_xla_cache, tiny_cfg, memory_source)
     mp.setattr(data_pkg, "make_source", functools.partial(memory_source, other_frames=5))
     run = tmp_path_factory.mktemp("eval") / "run"
     # Validation with the K and batch size the tests below use: one compiled sampler.
-    cfg = tiny_cfg(num_steps=2, val_every=2, val_num_samples=3, val_max_frames=4)
+    # A checkpoint at both steps, for the learning curve's --step.
+    cfg = tiny_cfg(num_steps=2, val_every=2, val_num_samples=3, val_max_frames=4, checkpoint_every=1)
     cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, batch_size=2))
     summary = train_mod.train(cfg, run, progress=False)
     assert summary["val_pa_mpjpe_mm"] > 0
@@ -92,6 +93,23 @@ def test_evaluate_is_deterministic_and_writes_reports(trained_run):
     assert ev.compare([a]).splitlines()[0] == ("| run | PA-MPJPE (a) | PA-MPJPE (b) | PA-MPJPE (c) "
                                               "| MPJPE (a) | spread | PA squatting | PA walking "
                                               "| PA dancing |")
+
+
+def test_evaluate_step_scores_that_checkpoint_beside_the_runs_report(trained_run, capsys):
+    from egohmr_jax import cli
+
+    cfg, run = trained_run
+    latest = ev.evaluate(cfg, run, num_samples=3, seed=0, progress=False)
+    assert cli.main(["evaluate", str(run), "--step", "2", "1", "-k", "3", "--seed", "0", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "step 1: PA-MPJPE" in out and "eval_test_step2.md" in out
+    first, last = (runs.read_report(run / f"eval_test_step{s}.json") for s in (1, 2))
+    assert first["step"] == 1 and last["step"] == 2
+    assert last["protocols"] == latest["protocols"]  # the newest checkpoint is step 2
+    assert first["protocols"] != last["protocols"]
+    assert runs.read_report(run)["step"] == 2  # step 1, evaluated last, left the run's report alone
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint for step 7 .*have \[1, 2\]"):
+        ev.evaluate(cfg, run, num_samples=3, progress=False, step=7)
 
 
 def test_mean_pose_baseline_compare_and_inference_loading(trained_run, records):
