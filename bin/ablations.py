@@ -19,9 +19,10 @@ picture go to docs/learning_curves.md:
 
 Runs go to ``RUNS/seed<S>/<config>`` (default runs/ablations, runs/curves with --curve); a run
 whose evaluation reports exist is not repeated, an interrupted one resumes. With ``--jobs N``
-the runs go N at a time, each pinned to one core (on 2 cores, two pinned tiny trainings ran
-at 3.6 steps/s each against 3.75 for one using both), each logging to RUN/ablations.log. The synthetic set is rendered once into
-``--data`` (default data/synthetic_tiny) unless it is there already.
+the runs go N at a time, each pinned to one core and logging to RUN/ablations.log (on 2 cores,
+two pinned tiny trainings ran at 3.6 steps/s each against 3.75 for one using both). The
+synthetic set is rendered once into ``--data`` (default data/synthetic_tiny) unless it is
+there already.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from egohmr_jax.runs import read_report  # noqa: E402
+from egohmr_jax.runs import read_report, report_stem  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _benchlib import cpu_name  # noqa: E402
@@ -78,17 +79,12 @@ def run_dir(runs: Path, seed: int, config: str) -> Path:
 EGOHMR = (sys.executable, str(ROOT / "bin" / "egohmr"))
 
 
-def curve_stem(step: int) -> str:
-    """The report `egohmr evaluate --step` writes for a learning curve's point."""
-    return f"eval_{SPLIT}_step{step}"
-
-
 def plan_runs(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHMR,
               curve=()) -> tuple[list[list[str]], list[tuple[Path, list[list[str]]]]]:
     """(setup, chains): the command that renders the synthetic set if it is missing, and per
-    seed and config still unfinished its run directory and the commands to run in order: a training (a resume where
-    one was started), then the evaluation (of every `curve` step's checkpoint, with `curve`).
-    ``overrides`` (KEY=VALUE) go to every new training."""
+    unfinished seed and config its run directory and the commands to run in order: a training
+    (a resume where one was started), then the evaluation (with `curve`, of every curve step's
+    checkpoint not yet evaluated). ``overrides`` (KEY=VALUE) go to every new training."""
     setup = []
     if not (data / "train").is_dir():
         setup.append([*egohmr, "synth", "--config", CONFIGS[0], "--out", str(data)])
@@ -102,8 +98,8 @@ def plan_runs(runs: Path, data: Path, configs, seeds, overrides=(), egohmr=EGOHM
     for seed in seeds:
         for config in configs:
             workdir = run_dir(runs, seed, config)
-            missing = [s for s in curve if not (workdir / f"{curve_stem(s)}.json").is_file()]
-            if (missing == []) if curve else (workdir / f"eval_{SPLIT}.json").is_file():
+            missing = [s for s in curve if not (workdir / f"{report_stem(SPLIT, s)}.json").is_file()]
+            if (missing == []) if curve else (workdir / f"{report_stem(SPLIT)}.json").is_file():
                 continue
             if (workdir / "config.yaml").is_file():
                 chain = [[*egohmr, "train", "--workdir", str(workdir), "--resume"]]
@@ -314,7 +310,7 @@ def summarize_curve(runs: Path, configs, seeds, steps) -> dict:
         for step in sorted(steps):
             per = {"a": [], "lower": []}
             for seed in seeds:
-                report = read_report(run_dir(runs, seed, config) / f"{curve_stem(step)}.json")
+                report = read_report(run_dir(runs, seed, config) / f"{report_stem(SPLIT, step)}.json")
                 per["a"].append(report["protocols"]["mean_of_samples"]["pa_mpjpe_mm"])
                 per["lower"].append(report["body_parts"]["lower"]["pa_mpjpe_mm"])
             out[config][step] = per

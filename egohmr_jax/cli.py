@@ -159,7 +159,7 @@ def _print_train_summary(summary: dict) -> None:
 def cmd_evaluate(args) -> int:
     from egohmr_jax import evaluate as ev
     from egohmr_jax.reports import report_markdown
-    from egohmr_jax.runs import read_config
+    from egohmr_jax.runs import read_config, report_stem
 
     if args.compare:
         if args.run is not None:
@@ -181,7 +181,7 @@ def cmd_evaluate(args) -> int:
             figures = ", ".join(f"{name} {report['summary'][key]:.1f} mm"
                                 for name, key in (("PA-MPJPE", "pa_mpjpe_mm"), ("MPJPE", "mpjpe_mm"))
                                 if report["summary"].get(key) is not None)
-            _say(f"step {report['step']}: {figures} -> {Path(args.run) / f'eval_{args.split}_step{step}.md'}")
+            _say(f"step {report['step']}: {figures} -> {Path(args.run) / report_stem(args.split, step)}.md")
         return 0
     report = ev.evaluate(cfg, args.run, split=args.split, num_samples=args.samples, seed=args.seed,
                          progress=not args.quiet)
@@ -191,7 +191,7 @@ def cmd_evaluate(args) -> int:
         baseline = ev.mean_pose_baseline(cfg, args.run, split=args.split)
         reports.append(baseline)
         _say(ev.compare(reports, split=args.split, names=[Path(args.run).name, "mean pose baseline"]))
-    _say(f"report written to {Path(args.run) / f'eval_{args.split}.md'} (and .json)")
+    _say(f"report written to {Path(args.run) / report_stem(args.split)}.md (and .json)")
     return 0
 
 

@@ -397,7 +397,7 @@ def evaluate(cfg, workdir, *, split: str = "test", num_samples: int | None = Non
     """
     num_samples = int(num_samples or cfg.eval.num_samples)
     seed = cfg.eval.seed if seed is None else int(seed)
-    stem = f"eval_{split}" if step is None else f"eval_{split}_step{int(step)}"
+    stem = runs.report_stem(split, step)
     variables, step = runs.restore_variables(workdir, cfg, cfg.eval.checkpoint_step if step is None else step)
     # No weak label is read: a run's saved config may name another dataset's file.
     source = data.make_source(cfg.data, split, weak_labels=False)

@@ -177,6 +177,12 @@ def restore_for_inference(workdir, step: int | None = None) -> tuple[Config, Ego
 # ----------------------------------------------------------------------------- reports
 
 
+def report_stem(split: str, step: int | None = None) -> str:
+    """File stem of `egohmr evaluate`'s report: eval_<split>, or eval_<split>_step<step> for
+    one checkpoint's (`--step`)."""
+    return f"eval_{split}" if step is None else f"eval_{split}_step{int(step)}"
+
+
 def write_report(workdir, report: dict, stem: str) -> tuple[Path, Path]:
     """RUN/STEM.json and RUN/STEM.md (each written to a temporary name, then renamed)."""
     workdir = Path(workdir)
@@ -193,7 +199,7 @@ def read_report(path_or_dir, split: str = "test") -> dict:
     """The report `egohmr evaluate` wrote: a run directory's eval_<split>.json, or a .json path."""
     path = Path(path_or_dir)
     if path.is_dir():
-        path = path / f"eval_{split}.json"
+        path = path / f"{report_stem(split)}.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: run `egohmr evaluate` on that run first")
     report = json.loads(path.read_text())

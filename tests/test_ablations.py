@@ -97,7 +97,7 @@ def _curve_report(workdir: Path, step: int, a: float, lower: float):
     report = {"name": workdir.name, "split": "test", "step": step, "num_frames": 300, "num_samples": 10,
               "protocols": {"mean_of_samples": {"pa_mpjpe_mm": a}},
               "body_parts": {"lower": {"pa_mpjpe_mm": lower}}}
-    (workdir / f"{ablations.curve_stem(step)}.json").write_text(json.dumps(report))
+    (workdir / f"eval_test_step{step}.json").write_text(json.dumps(report))
 
 
 def test_curve_plan_keeps_every_steps_checkpoint_and_evaluates_only_the_missing_ones(tmp_path):
