@@ -341,7 +341,7 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
         f" {limits['posedirs_bytes'] / 2**20:.1f} MiB array, which stays in the last-level cache between calls).",
         f"- batch-1 memory floor, posedirs ({limits['posedirs_bytes'] / 1e6:.1f} MB) read once: {1e3 * floor_stream:.2f} ms"
         f" at the stream bandwidth, {1e3 * floor_cached:.2f} ms at the cache-resident one. Ours: {1e3 * lat:.2f} ms ="
-        f" {lat / floor_stream:.2f}x the stream floor, {lat / floor_cached:.2f}x the cache-resident floor"
+        f" {lat / floor_stream:.3f}x the stream floor, {lat / floor_cached:.2f}x the cache-resident floor"
         f" (joints-only {1e3 * results[1]['joints']:.3f} ms, smplx {1e3 * results[1]['smplx']:.2f} ms,"
         f" body-models JAX {1e3 * results[1]['bm_jax']:.2f} ms).",
         "",
@@ -349,7 +349,7 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
         "",
         "| target | measured | |",
         "|---|---:|---|",
-        f"| batch 1: latency <= {FLOOR_RATIO_TARGET}x the memory floor (stream bandwidth) | {lat / floor_stream:.2f}x |"
+        f"| batch 1: latency <= {FLOOR_RATIO_TARGET}x the memory floor (stream bandwidth) | {lat / floor_stream:.3f}x |"
         f" {_verdict(lat <= FLOOR_RATIO_TARGET * floor_stream)} |",
         f"| batch 1: the same against the cache-resident floor (stricter) | {lat / floor_cached:.2f}x |"
         f" {_verdict(lat <= FLOOR_RATIO_TARGET * floor_cached)} |",
@@ -384,7 +384,7 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
         "`pose feature (N, 207) @ posedirs (207, 20670)` (a matrix-vector product at batch 1); the",
         "fastest library's time for that one product is a floor under the full forward:",
         "",
-        "| batch | issue 2 target | needs (bodies/s) | pose blend alone: jax / torch (bodies/s) | pose blend alone: GFLOP/s (jax) | ceiling: pose blend alone / smplx | pose blend alone, share of ours full |",
+        "| batch | issue 2 target | needs (bodies/s) | pose blend alone: jax / torch (bodies/s) | pose blend alone: GFLOP/s (jax) | ceiling: pose blend alone / smplx | fastest pose blend alone, share of ours full |",
         "|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for batch, r in results.items():

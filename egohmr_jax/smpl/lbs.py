@@ -30,6 +30,13 @@ docs/benchmarks.md, "## SMPL"):
   measured no faster than this dense product on CPU (in-process A/B at batches 1-64, also
   gathering rows of a (J, 12 N) table), so the weights are used dense, and models with any
   number of influences per vertex are exact.
+* Two more layouts were tried on 2026-12-16 with ``bin/ab_smpl.py`` (fresh processes for
+  the two versions, alternating; in-process A/Bs misled by up to 25 % that evening): the
+  skinning product on a joint-major (J, V) copy of the weights, 1.3-1.7x faster for that
+  product alone at batch 1, and a vertex-major forward with the batch as the minor axis
+  (``directions (3V, S + P) @ coefficients^T``, a pose blend 1.3x faster alone at batch 64).
+  The whole forward moved by 0.90-1.07x at batches 1-1024 (three runs, 3-5 processes a
+  side), inside the machine's drift, so neither is used.
 * On CPU, batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the
   per-body temporaries in cache; other platforms run the batch in one piece.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
