@@ -8,7 +8,7 @@ each process times ``smpl.forward`` (jitted, float32, the random SMPL-shaped mod
 bin/bench_smpl.py) at every batch with other programs run between its timed blocks, as in a
 real program. Prints the median wall and CPU time per body of each side and their ratio.
 
-    python bin/ab_smpl.py                      # this tree against HEAD (uncommitted changes)
+    python bin/ab_smpl.py                      # this tree, uncommitted changes included, against HEAD
     python bin/ab_smpl.py --against HEAD~1 --rounds 5
 """
 
