@@ -34,6 +34,21 @@
 #       # runs: pip install --no-index --find-links WHEELS --no-build-isolation -e ".[test]"
 #       # (jax, flax, optax and orbax are already satisfied, so pip keeps the CUDA builds)
 #
+# Running without installing the project, on an image that already has jax with its CUDA
+# plugin, flax, optax, orbax-checkpoint, numpy, opencv-python-headless, scipy, matplotlib,
+# pyyaml, tqdm, safetensors, joblib and pytest (a CUDA 13 image with Python 3.12 and jax 0.11,
+# say): bring the five missing packages, and smplx for the parity tests where torch is there,
+# as wheels for that Python (12 MB), prepared where pip reaches the registry:
+#
+#   pip download -d wheels --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+#       --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 \
+#       grain==0.2.19 array-record==0.10.0 portpicker trimesh tensorboardX smplx
+#
+# then, on the accelerator machine, in the checkout's root (the configs resolve from configs/):
+#
+#   pip install -q --no-index --no-deps --target /tmp/site wheels/*.whl
+#   PYTHONPATH=/tmp/site:$PWD PYTHON=python3 bash bin/device_check.sh
+#
 # Other settings: PYTHON (default python), DEVICE_CHECK_OUT (default docs/benchmarks_gpu.md),
 # DEVICE_CHECK_WORK (scratch folder; default a new temporary one, kept and printed at the end),
 # DEVICE_CHECK_ALLOW_CPU=1 (tests/test_device_check.py only: run the parts' orchestration on the
