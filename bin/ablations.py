@@ -259,6 +259,12 @@ def plot(summary: dict, path: Path) -> None:
     ax.set_yticks(range(len(configs)), [LABELS.get(c, c) for c in configs])
     ax.invert_yaxis()
     ax.set_xlabel("PA-MPJPE (a), mm: mean ± sd over seeds; dots: one per seed")
+    _save_figure(fig, path)
+
+
+def _save_figure(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -366,10 +372,7 @@ def plot_curve(curve: dict, path: Path) -> None:
         ax.set_ylabel("PA-MPJPE (a), mm")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    _save_figure(fig, path)
 
 
 def curve_document(curve: dict, seeds, data: Path, minutes: float | None, overrides=(),
