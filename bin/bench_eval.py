@@ -47,7 +47,7 @@ def worker_jax(args) -> dict:
 
     from egohmr_jax.body import joints15, load_body
     from egohmr_jax.data.transforms import preprocess_frame
-    from egohmr_jax.nets.egohmr import COMPUTE_DTYPES, EgoHMR, build_model, init_variables, sample_poses
+    from egohmr_jax.nets.egohmr import COMPUTE_DTYPES, EgoHMR, build_model, for_sampling, init_variables, sample_poses
     from egohmr_jax.nets.resnet import ResNet
     from egohmr_jax.predict import Predictor
 
@@ -82,8 +82,13 @@ def worker_jax(args) -> dict:
     timed("resnet_b1", lambda v, x: encoder.apply(v, x, train=False), enc_vars, one)
 
     k_pred = args.predict_samples
-    timed(f"net_b1_k{k_pred}", lambda v, img, zm, key: sample_poses(model, v, img, zm, key, k_pred).rotmat,
-          variables, one, jnp.asarray(b["zoom"][:1]), key)
+    one_zoom = jnp.asarray(b["zoom"][:1])
+    # The network as Predictor runs it (the serving form), then in the trained kernel layout.
+    served_model, served = for_sampling(model, variables)
+    timed(f"net_b1_k{k_pred}", lambda v, img, zm, key: sample_poses(served_model, v, img, zm, key, k_pred).rotmat,
+          served, one, one_zoom, key)
+    timed(f"net_b1_k{k_pred}_trained_layout", lambda v, img, zm, key: sample_poses(model, v, img, zm, key, k_pred).rotmat,
+          variables, one, one_zoom, key)
 
     predictor = Predictor(cfg, model, variables, num_samples=args.predict_samples, body=body, anchor=np.zeros(3))
     frame = np.random.default_rng(0).integers(0, 256, FRAME_SHAPE, dtype=np.uint8)
@@ -205,8 +210,13 @@ def report(res: dict, args, load_start: float, load_end: float) -> str:
                  bl.fmt(1e3 * j["predict"]["median"], 0), "", ""])
     k_pred = args.predict_samples
     if f"net_b1_k{k_pred}" in j:
-        rows.append([f"  of which: network only (`sample_poses`, batch 1, K = {k_pred}) (ms)",
-                     bl.fmt(1e3 * j[f"net_b1_k{k_pred}"]["median"], 0), "", ""])
+        net = j[f"net_b1_k{k_pred}"]["median"]
+        rows.append([f"  of which: network only (`sample_poses` on `for_sampling`, batch 1, K = {k_pred}) (ms)",
+                     bl.fmt(1e3 * net, 0), "", ""])
+        if f"net_b1_k{k_pred}_trained_layout" in j:
+            trained = j[f"net_b1_k{k_pred}_trained_layout"]["median"]
+            rows.append(["  the same network in the trained kernel layout (ms)", bl.fmt(1e3 * trained, 0), "",
+                         f"serving form {trained / net:.2f}x faster"])
         rows.append(["  of which: `preprocess_frame` (numpy / OpenCV) (ms)", bl.fmt(1e3 * j["preprocess"]["median"], 0), "", ""])
     k_lo, k_hi = min(args.samples), max(args.samples)
     ratio_j = j[f"eval_k{k_hi}"]["median"] / j[f"eval_k{k_lo}"]["median"]
@@ -219,8 +229,8 @@ def report(res: dict, args, load_start: float, load_end: float) -> str:
         f"Size {args.size} ({args.image_size} / {args.zoom_size} px), {args.precision} (JAX `train.compute_dtype`;",
         "PyTorch float32 or autocast bf16), random weights; the denoisers' first layer multiplies the",
         "condition and time projections once per image (`nets.mlp.SplitDense`); median of",
-        f"{args.steps} runs"
-        f"after {args.warmup} warm-up.",
+        f"{args.steps} runs after {args.warmup} warm-up. `Predictor` samples from the serving form",
+        "(`nets.egohmr.for_sampling`: the denoisers' residual kernels stored transposed).",
         "",
         bl.machine_line(load_start, load_end),
         "",

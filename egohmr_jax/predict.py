@@ -36,7 +36,7 @@ from .config import override
 from .data import make_source, transforms
 from .frames import FrameSequence
 from .images import IMAGE_EXTENSIONS, list_images
-from .nets.egohmr import sample_poses
+from .nets.egohmr import for_sampling, sample_poses
 from .progress import bar
 from .runs import restore_for_inference
 from .smoothing import OneEuroFilter, OneEuroParams, RotationFilter
@@ -214,6 +214,8 @@ class Predictor:
         self.faces = np.asarray(self.body.faces)
         feet = cfg.eval.feet
         body_model, k = self.body, self.num_samples
+        # The serving form: 1.2x faster at one frame on a CPU (docs/benchmarks.md, "Evaluation").
+        model, variables = for_sampling(model, variables)
         anchor32 = jnp.asarray(self.anchor, jnp.float32)
 
         def infer(variables, images, zooms, keys):

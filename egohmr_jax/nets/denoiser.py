@@ -14,13 +14,13 @@ Every Dense is Kaiming-normal initialised (as the authors do); biases start at 0
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from .mlp import ResidualBlock, dense, kaiming_normal
+from .mlp import ResidualBlock, dense, kaiming_normal, transpose_kernel
 from .precision import is_mixed
 
 
@@ -46,6 +46,8 @@ class Denoiser(nn.Module):
       num_steps: T; only used by the learned time table.
       learned_time_table: start from the sinusoid table but train it (the authors'
         ``nn.Embedding.from_pretrained(..., freeze=False)``); default False keeps it fixed.
+      kernel_layout: "in_out" (trained) or "out_in", the serving form for sampling: the
+        residual blocks' kernels stored transposed (:func:`serving_params` makes them).
 
     Call: ``(z_t (..., D), cond (..., F), t () or (...) int in 1..T, *, train) -> (..., D)``.
     """
@@ -64,6 +66,7 @@ class Denoiser(nn.Module):
     learned_time_table: bool = False
     dtype: Any = None  # None: the dtype of the inputs and parameters
     split_first_layer: bool = True  # eval only; see __call__
+    kernel_layout: str = "in_out"
 
     @property
     def width(self) -> int:
@@ -71,6 +74,8 @@ class Denoiser(nn.Module):
 
     @nn.compact
     def __call__(self, z_t: jax.Array, cond: jax.Array, t, *, train: bool) -> jax.Array:
+        if train and self.kernel_layout != "in_out":
+            raise ValueError(f"Denoiser: kernel_layout {self.kernel_layout!r} is a serving form, for train=False only")
         if z_t.shape[-1] != self.out_dim:
             raise ValueError(f"Denoiser: z_t has width {z_t.shape[-1]}, expected out_dim={self.out_dim}")
         batch_shape = jnp.broadcast_shapes(z_t.shape[:-1], cond.shape[:-1])
@@ -100,10 +105,31 @@ class Denoiser(nn.Module):
             # all K samples, so their share of that layer (3/4 of it) is computed once per
             # image. Training keeps the one product over the concatenation (bit-identical).
             split = parts if i == 0 and not train and self.split_first_layer else None
-            y = ResidualBlock(self.norm, self.num_groups, self.dropout, self.dtype, name=f"stage{i}")(
-                y, train=train, parts=split
-            )
+            y = ResidualBlock(self.norm, self.num_groups, self.dropout, self.dtype, self.kernel_layout,
+                              name=f"stage{i}")(y, train=train, parts=split)
         # The output layer stays float32 under mixed precision: its (2048 x D) product is ~2 %
         # of the denoiser's work, and the noise estimate feeds the float32 DDPM arithmetic.
         out_dtype = None if is_mixed(self.dtype) else self.dtype
         return nn.Dense(self.out_dim, kernel_init=kaiming_normal, dtype=out_dtype, name="output")(y)
+
+
+def serving_params(denoiser: Denoiser, params: Mapping[str, Any]) -> dict:
+    """``params`` of a trained ``denoiser`` (kernel_layout "in_out") as the same denoiser with
+    ``kernel_layout="out_in"`` reads them: each residual-block kernel of a plain Dense stored
+    transposed (the split first layer keeps its layout); every other array is the same object.
+    For sampling only (``train=False``).
+    """
+    if denoiser.kernel_layout != "in_out":
+        raise ValueError("serving_params: expected the trained denoiser (kernel_layout 'in_out'), "
+                         f"got kernel_layout={denoiser.kernel_layout!r}")
+    out = dict(params)
+    for i in range(denoiser.num_stages):
+        block = dict(out[f"stage{i}"])
+        for j in (1, 2):
+            if i == 0 and j == 1 and denoiser.split_first_layer:
+                continue
+            layer = dict(block[f"dense{j}"])
+            layer["kernel"] = transpose_kernel(layer["kernel"])
+            block[f"dense{j}"] = layer
+        out[f"stage{i}"] = block
+    return out

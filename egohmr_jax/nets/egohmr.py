@@ -33,7 +33,7 @@ from .. import diffusion
 from ..config import Config, ConfigError, ModelConfig, precision_problem
 from ..smpl.rotations import rot6d_to_matrix
 from ..smpl.skeletons import NUM_SMPL_JOINTS
-from .denoiser import Denoiser
+from .denoiser import Denoiser, serving_params
 from .heads import RegressionHead, ReweightHead, ShapeHead
 from .resnet import ResNet
 
@@ -146,6 +146,8 @@ class EgoHMR(nn.Module):
     cfg: ModelConfig
     encoder_cls: Optional[Callable[..., nn.Module]] = None
     compute_dtype: str = "float32"
+    #: the denoisers' kernel_layout: "out_in" is the serving form (sampling only), see for_sampling.
+    denoiser_layout: str = "in_out"
 
     def setup(self):
         cfg = self.cfg
@@ -173,6 +175,7 @@ class EgoHMR(nn.Module):
                 dropout=cfg.dropout,
                 learned_time_table=cfg.learned_time_table,
                 dtype=COMPUTE_DTYPES[self.compute_dtype] if mixed else None,
+                kernel_layout=self.denoiser_layout,
             )
             self.denoiser_full = Denoiser(out_dim=6 * NUM_JOINTS, **den)
             if cfg.use_local_branch:
@@ -379,6 +382,24 @@ def sample_poses(
         return model.apply(variables, features, train=False, method=EgoHMR.decode, rngs={"sample": sample_key})
 
     return jax.vmap(one)(keys)
+
+
+def for_sampling(model: EgoHMR, variables: Any) -> tuple[EgoHMR, Any]:
+    """``(model, variables)`` in the serving form, for :func:`sample_poses` only: the same
+    function, with the denoisers' residual kernels stored transposed (``denoiser_layout``
+    "out_in", :func:`nets.denoiser.serving_params`), which XLA:CPU multiplies by the chain's
+    few rows per image up to 1.8x faster. Call it once per set of variables, outside jit (the
+    transposition must be physical); a model already in that form, or without denoisers,
+    comes back as it is.
+    """
+    if model.cfg.head != "diffusion" or model.denoiser_layout == "out_in":
+        return model, variables
+    bound = model.bind(variables)
+    params = dict(variables["params"])
+    for name in ("denoiser_full", "denoiser_local"):
+        if name in params:
+            params[name] = serving_params(getattr(bound, name), params[name])
+    return model.clone(denoiser_layout="out_in"), {**variables, "params": params}
 
 
 def init_variables(model: EgoHMR, key: jax.Array, image_size: int = 384, zoom_size: int = 56, batch: int = 1):

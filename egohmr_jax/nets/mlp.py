@@ -15,6 +15,9 @@ import jax.numpy as jnp
 from .precision import is_mixed, mixed_dot_general, mixed_matmul
 
 NORM_KINDS = ("group", "batch", "none")
+#: how a residual block stores its plain Dense kernels: "in_out" (Flax's Dense, the trained
+#: layout) or "out_in" (torch's Linear layout), the serving form made by :func:`transpose_kernel`.
+KERNEL_LAYOUTS = ("in_out", "out_in")
 
 # torch.nn.init.kaiming_normal_ (fan_in, gain sqrt(2), untruncated), which the authors apply to
 # every Linear of the denoiser; Flax's kaiming_normal is truncated.
@@ -33,6 +36,57 @@ def dense(features: int, *, dtype: Any = None, name: str, **kwargs) -> nn.Dense:
     if is_mixed(dtype):
         return nn.Dense(features, dtype=None, dot_general=mixed_dot_general(dtype), name=name, **kwargs)
     return nn.Dense(features, dtype=dtype, name=name, **kwargs)
+
+
+def transpose_kernel(kernel: jax.Array) -> jax.Array:
+    """An "in_out" kernel (in, out) as the (out, in) array an "out_in" layer reads.
+
+    Jitted, so the result is a new row-major array: the transposition must be physical (a
+    transpose inside the consumer's jit is folded back into the product's dimension numbers).
+    """
+    return _transposed(kernel)
+
+
+_transposed = jax.jit(lambda kernel: kernel.T)
+
+
+def out_in_matmul(x: jax.Array, kernel: jax.Array, dtype: Any = None) -> jax.Array:
+    """``x (..., in) @ kernel.T`` for a kernel stored (out, in), as ``(kernel @ x^T)^T``.
+
+    Why: XLA:CPU (its YNNPACK dot, jax 0.10.2) multiplies a few rows by a large kernel
+    1.4-1.8x faster with the kernel as the product's left operand than as its right one
+    (docs/benchmarks.md, "Predict latency"); the sampling chain meets every 2048 x 2048 kernel of the
+    denoisers 10 times with K rows per image. ``dtype`` as in :func:`dense` (a mixed dtype:
+    bf16 operands, float32 result).
+    """
+    rows = x.reshape((-1, x.shape[-1])).T
+    if is_mixed(dtype):
+        y = mixed_matmul(kernel, rows, dtype, jnp.float32)
+    else:
+        kernel, rows = nn.dtypes.promote_dtype(kernel, rows, dtype=dtype)
+        y = kernel @ rows
+    return y.T.reshape(x.shape[:-1] + (kernel.shape[0],))
+
+
+def _out_in_init(init):
+    # The in_out initialiser on the transposed shape, then transposed: the same distribution
+    # (a fan-in initialiser would read the wrong axis of an (out, in) shape).
+    return lambda key, shape, dtype=jnp.float32: init(key, shape[::-1], dtype).T
+
+
+class OutInDense(nn.Module):
+    """``nn.Dense`` with its kernel stored (out, in) (torch's Linear layout), through
+    :func:`out_in_matmul`: the same function as the Dense whose kernel is the transpose."""
+
+    features: int
+    kernel_init: Any = kaiming_normal
+    dtype: Any = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", _out_in_init(self.kernel_init), (self.features, x.shape[-1]))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return out_in_matmul(x, kernel, self.dtype) + bias
 
 
 def norm_dtype(dtype: Any) -> Any:
@@ -113,22 +167,30 @@ class ResidualBlock(nn.Module):
     Input/output (..., width). Dropout draws from the 'dropout' rng when train=True.
     ``parts`` (eval only): pieces whose concatenation is ``x``; the first Dense then runs as
     :class:`SplitDense` (same parameters), so pieces shared across samples are multiplied once.
+    ``kernel_layout`` "out_in" (eval only, the serving form): every Dense but a SplitDense is
+    an :class:`OutInDense`, reading its kernel transposed (:func:`transpose_kernel`).
     """
 
     norm: str = "group"
     num_groups: int = 8
     dropout: float = 0.2
     dtype: Any = None  # None: the dtype of the inputs and parameters
+    kernel_layout: str = "in_out"
 
     @nn.compact
     def __call__(self, x: jax.Array, *, train: bool, parts=None) -> jax.Array:
+        if self.kernel_layout not in KERNEL_LAYOUTS:
+            raise ValueError(f"ResidualBlock: kernel_layout {self.kernel_layout!r}; expected one of {KERNEL_LAYOUTS}")
         width = x.shape[-1]
         y = x
         for i in range(2):
+            name = f"dense{i + 1}"
             if i == 0 and parts is not None:
-                y = SplitDense(width, kaiming_normal, self.dtype, name="dense1")(parts)
+                y = SplitDense(width, kaiming_normal, self.dtype, name=name)(parts)
+            elif self.kernel_layout == "out_in":
+                y = OutInDense(width, kaiming_normal, self.dtype, name=name)(y)
             else:
-                y = dense(width, kernel_init=kaiming_normal, dtype=self.dtype, name=f"dense{i + 1}")(y)
+                y = dense(width, kernel_init=kaiming_normal, dtype=self.dtype, name=name)(y)
             y = Norm(self.norm, self.num_groups, norm_dtype(self.dtype), name=f"norm{i + 1}")(y, train=train)
             y = nn.relu(y)
             y = nn.Dropout(self.dropout, deterministic=not train)(y)

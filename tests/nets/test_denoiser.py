@@ -1,8 +1,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from egohmr_jax.nets.denoiser import Denoiser, timestep_embedding
+from egohmr_jax.nets.denoiser import Denoiser, serving_params, timestep_embedding
 
 
 def _key(seed):
@@ -84,3 +85,32 @@ def test_split_first_layer_is_the_same_function_and_the_same_parameters():
     ta = split.apply(v, z[0], c, 4, **train_kw)
     tb = joined.apply(v, z[0], c, 4, **train_kw)
     np.testing.assert_array_equal(np.asarray(ta), np.asarray(tb))
+
+
+def test_serving_form_is_the_same_function():
+    # kernel_layout "out_in" with serving_params' kernels: the trained denoiser's output,
+    # vmapped over K as sample_poses runs it, with and without the split first layer.
+    z = jax.random.normal(_key(0), (4, 3, 12))
+    c = 3.0 * jax.random.normal(_key(1), (3, 20))
+    for split in (True, False):
+        trained = Denoiser(out_dim=12, num_steps=10, split_first_layer=split, **SMALL)
+        v = jax.jit(lambda k: trained.init(k, z[0], c, 1, train=False))(_key(2))
+        p = serving_params(trained, v["params"])
+        for i in range(SMALL["num_stages"]):
+            for j in (1, 2):
+                before = np.asarray(v["params"][f"stage{i}"][f"dense{j}"]["kernel"])
+                after = np.asarray(p[f"stage{i}"][f"dense{j}"]["kernel"])
+                np.testing.assert_array_equal(after, before if (split and i == 0 and j == 1) else before.T)
+        assert p["output"] is v["params"]["output"]  # untouched arrays are shared, not copied
+        served = trained.clone(kernel_layout="out_in")
+
+        def run(module, variables):
+            return jax.jit(jax.vmap(lambda zk: module.apply(variables, zk, c, 4, train=False)))(z)
+
+        want = np.asarray(run(trained, v))
+        got = np.asarray(run(served, {"params": p}))
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
+    with pytest.raises(ValueError, match="serving form, for train=False only"):
+        served.apply({"params": p}, z[0], c, 4, train=True, rngs={"dropout": _key(3)})
+    with pytest.raises(ValueError, match="expected the trained denoiser"):
+        serving_params(served, p)

@@ -14,6 +14,7 @@ from egohmr_jax.nets.egohmr import (
     EgoHMR,
     ModelConfig,
     blend_lower_body,
+    for_sampling,
     init_variables,
     sample_poses,
 )
@@ -207,6 +208,23 @@ def test_sample_poses_runs_the_encoders_once(tiny, sample10):
     assert spread.min() > 0  # the K samples differ
     # The deterministic heads agree across samples.
     np.testing.assert_allclose(samples.betas, jnp.broadcast_to(samples.betas[0], samples.betas.shape), rtol=1e-6)
+
+
+def test_for_sampling_is_the_same_sampler(tiny, sample10):
+    model, variables, image, zoom, _, _ = tiny
+    served_model, served = for_sampling(model, variables)
+    assert served_model.denoiser_layout == "out_in" and model.denoiser_layout == "in_out"
+    trained = variables["params"]["denoiser_full"]["stage0"]["dense2"]["kernel"]
+    np.testing.assert_array_equal(served["params"]["denoiser_full"]["stage0"]["dense2"]["kernel"], np.asarray(trained).T)
+    assert served["params"]["encoder_full"] is variables["params"]["encoder_full"]
+    want = sample10(variables)
+    got = jax.jit(lambda v: sample_poses(served_model, v, image, zoom, _key(0), 10))(served)
+    np.testing.assert_allclose(got.pose6d, want.pose6d, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(got.betas, want.betas)
+    # Once is enough: the serving form comes back unchanged, as does a model without denoisers.
+    assert for_sampling(served_model, served) == (served_model, served)
+    regression = EgoHMR(ModelConfig.tiny(head="regression"), encoder_cls=StandInEncoder)
+    assert for_sampling(regression, variables) == (regression, variables)
 
 
 @pytest.mark.slow

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from egohmr_jax.nets.mlp import Norm, ResidualBlock, ResidualMLP
+from egohmr_jax.nets.mlp import Norm, OutInDense, ResidualBlock, ResidualMLP, dense, transpose_kernel
 
 
 def _key(seed):
@@ -60,3 +60,30 @@ def test_group_norm_width_error_and_residual_mlp_shape():
     mlp = ResidualMLP(out_dim=5, width=16, num_stages=2)
     v = mlp.init(_key(0), jnp.zeros((2, 7)), train=False)
     assert mlp.apply(v, jnp.ones((2, 7)), train=False).shape == (2, 5)
+
+
+@pytest.mark.parametrize("dtype", [None, jnp.bfloat16])
+def test_out_in_dense_is_the_dense_of_the_transposed_kernel(dtype):
+    x = jax.random.normal(_key(0), (2, 5, 12))  # leading axes are kept
+    trained = dense(7, dtype=dtype, name="d")
+    v = trained.init(_key(1), x)
+    kernel = v["params"]["kernel"]
+    served = transpose_kernel(kernel)
+    # A physical transpose: a new row-major (out, in) array, not a view the consumer re-folds.
+    assert served.shape == (7, 12)
+    np.testing.assert_array_equal(np.asarray(served), np.asarray(kernel).T)
+    layer = OutInDense(7, dtype=dtype)
+    got = layer.apply({"params": {"kernel": served, "bias": v["params"]["bias"] + 0.5}}, x)
+    want = trained.apply({"params": {"kernel": kernel, "bias": v["params"]["bias"] + 0.5}}, x)
+    assert got.shape == (2, 5, 7) and got.dtype == want.dtype
+    np.testing.assert_allclose(np.asarray(got, np.float32), np.asarray(want, np.float32), rtol=1e-5, atol=1e-5)
+    # Its own init draws the in_out initialiser's distribution (fan-in = the input width).
+    wide = OutInDense(64).init(_key(2), jnp.zeros((1, 512)))["params"]["kernel"]
+    assert wide.shape == (64, 512)
+    np.testing.assert_allclose(np.asarray(wide).std(), np.sqrt(2 / 512), rtol=0.05)
+
+
+def test_residual_block_refuses_an_unknown_kernel_layout():
+    block = ResidualBlock(num_groups=4, kernel_layout="in-out")
+    with pytest.raises(ValueError, match="kernel_layout 'in-out'"):
+        block.init(_key(0), jnp.zeros((1, 8)), train=False)
