@@ -214,8 +214,9 @@ class Predictor:
         self.faces = np.asarray(self.body.faces)
         feet = cfg.eval.feet
         body_model, k = self.body, self.num_samples
-        # The serving form: 1.2x faster at one frame on a CPU (docs/benchmarks.md, "Evaluation").
-        model, variables = for_sampling(model, variables)
+        if variables is not None:  # (None: a Predictor used for its body and camera only)
+            # The serving form: one frame 1.2x faster on a CPU (docs/benchmarks.md, "Predict latency").
+            model, variables = for_sampling(model, variables)
         anchor32 = jnp.asarray(self.anchor, jnp.float32)
 
         def infer(variables, images, zooms, keys):
