@@ -75,8 +75,9 @@ def worker_jax(args) -> dict:
     for k in args.samples:
         timed(f"eval_k{k}", evaluate(k), variables, image, zoom, key)
 
+    # The model's own encoder (its convolution layout and precision), alone at batch 1.
     encoder = ResNet(stage_sizes=cfg.model.encoder_stage_sizes, width=cfg.model.encoder_width,
-                     dtype=COMPUTE_DTYPES[cfg.train.compute_dtype])
+                     dtype=COMPUTE_DTYPES[cfg.train.compute_dtype], conv_impl=cfg.model.encoder_conv)
     one = jnp.asarray(b["image"][:1])
     enc_vars = encoder.init(jax.random.key(2), one, train=False)
     timed("resnet_b1", lambda v, x: encoder.apply(v, x, train=False), enc_vars, one)

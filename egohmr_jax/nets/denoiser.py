@@ -116,7 +116,8 @@ class Denoiser(nn.Module):
 def serving_params(denoiser: Denoiser, params: Mapping[str, Any]) -> dict:
     """``params`` of a trained ``denoiser`` (kernel_layout "in_out") as the same denoiser with
     ``kernel_layout="out_in"`` reads them: each residual-block kernel of a plain Dense stored
-    transposed (the split first layer keeps its layout); every other array is the same object.
+    transposed (the split first layer keeps its layout), in bfloat16 when the denoiser computes
+    in it (:func:`~.mlp.transpose_kernel`); every other array is the same object.
     For sampling only (``train=False``).
     """
     if denoiser.kernel_layout != "in_out":
@@ -129,7 +130,7 @@ def serving_params(denoiser: Denoiser, params: Mapping[str, Any]) -> dict:
             if i == 0 and j == 1 and denoiser.split_first_layer:
                 continue
             layer = dict(block[f"dense{j}"])
-            layer["kernel"] = transpose_kernel(layer["kernel"])
+            layer["kernel"] = transpose_kernel(layer["kernel"], denoiser.dtype)
             block[f"dense{j}"] = layer
         out[f"stage{i}"] = block
     return out

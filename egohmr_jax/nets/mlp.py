@@ -38,16 +38,18 @@ def dense(features: int, *, dtype: Any = None, name: str, **kwargs) -> nn.Dense:
     return nn.Dense(features, dtype=dtype, name=name, **kwargs)
 
 
-def transpose_kernel(kernel: jax.Array) -> jax.Array:
-    """An "in_out" kernel (in, out) as the (out, in) array an "out_in" layer reads.
+def transpose_kernel(kernel: jax.Array, dtype: Any = None) -> jax.Array:
+    """An "in_out" kernel (in, out) as the (out, in) array an "out_in" layer reads; with a
+    mixed ``dtype`` (bfloat16) stored in it, since that layer's product rounds its kernel to
+    it anyway: the same result to the bit from half the bytes.
 
     Jitted, so the result is a new row-major array: the transposition must be physical (a
     transpose inside the consumer's jit is folded back into the product's dimension numbers).
     """
-    return _transposed(kernel)
+    return _transposed(kernel, jnp.dtype(dtype) if is_mixed(dtype) else kernel.dtype)
 
 
-_transposed = jax.jit(lambda kernel: kernel.T)
+_transposed = jax.jit(lambda kernel, dtype: kernel.T.astype(dtype), static_argnums=1)
 
 
 def out_in_matmul(x: jax.Array, kernel: jax.Array, dtype: Any = None) -> jax.Array:

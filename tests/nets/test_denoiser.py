@@ -114,3 +114,21 @@ def test_serving_form_is_the_same_function():
         served.apply({"params": p}, z[0], c, 4, train=True, rngs={"dropout": _key(3)})
     with pytest.raises(ValueError, match="expected the trained denoiser"):
         serving_params(served, p)
+
+
+def test_a_mixed_precision_serving_form_stores_its_kernels_in_bf16_with_the_same_result():
+    trained = Denoiser(out_dim=12, num_steps=10, dtype=jnp.bfloat16, **SMALL)
+    z = jax.random.normal(_key(0), (4, 3, 12))
+    c = jax.random.normal(_key(1), (3, 20))
+    v = jax.jit(lambda k: trained.init(k, z[0], c, 1, train=False))(_key(2))
+    p = serving_params(trained, v["params"])
+    assert p["stage1"]["dense1"]["kernel"].dtype == jnp.bfloat16
+    assert p["stage0"]["dense1"]["kernel"].dtype == jnp.float32  # the split layer: untouched
+    assert p["output"]["kernel"].dtype == jnp.float32
+
+    def run(module, variables):
+        return jax.jit(jax.vmap(lambda zk: module.apply(variables, zk, c, 4, train=False)))(z)
+
+    want = np.asarray(run(trained, v))
+    got = np.asarray(run(trained.clone(kernel_layout="out_in"), {"params": p}))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
