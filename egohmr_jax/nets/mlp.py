@@ -57,9 +57,9 @@ def out_in_matmul(x: jax.Array, kernel: jax.Array, dtype: Any = None) -> jax.Arr
 
     Why: XLA:CPU (its YNNPACK dot, jax 0.10.2) multiplies a few rows by a large kernel
     1.4-1.8x faster with the kernel as the product's left operand than as its right one
-    (docs/benchmarks.md, "Predict latency"); the sampling chain meets every 2048 x 2048 kernel of the
-    denoisers 10 times with K rows per image. ``dtype`` as in :func:`dense` (a mixed dtype:
-    bf16 operands, float32 result).
+    (docs/benchmarks.md, "Predict latency"); the sampling chain meets every 2048 x 2048
+    kernel of the denoisers 10 times with K rows per image. ``dtype`` as in :func:`dense` (a
+    mixed dtype: bf16 operands, float32 result).
     """
     rows = x.reshape((-1, x.shape[-1])).T
     if is_mixed(dtype):
