@@ -21,6 +21,26 @@ from egohmr_jax.config import Config, DataConfig, ModelConfig, TrainConfig
 from egohmr_jax.data import InMemorySource
 from egohmr_jax.smpl.rotations import axis_angle_to_matrix
 
+
+def _with_unoptimised_cpu_codegen(xla_flags: str, jax_platforms: str) -> str:
+    """XLA_FLAGS for a CPU test run: LLVM's optimisation level 0 unless XLA_FLAGS names one.
+
+    Most of the suite's time is XLA compiling small programs; LLVM's optimisation is most of
+    that and buys run-time speed the tests do not need (a clean-cache run on 2 cores, 2026-12-17:
+    857 s -> 558 s, every test passing). XLA's own graph passes (fusion, layout, simplification)
+    still run, so the tests check the programs a run executes, only with plainer machine code.
+    Device runs (JAX_PLATFORMS naming an accelerator) are left alone.
+    """
+    on_cpu = jax_platforms in ("", "cpu")
+    if not on_cpu or "xla_backend_optimization_level" in xla_flags:
+        return xla_flags
+    return " ".join([*xla_flags.split(), "--xla_backend_optimization_level=0"])
+
+
+# XLA reads its flags once, when it starts its first backend (importing starts none).
+os.environ["XLA_FLAGS"] = _with_unoptimised_cpu_codegen(os.environ.get("XLA_FLAGS", ""),
+                                                        os.environ.get("JAX_PLATFORMS", ""))
+
 XLA_CACHE_DIR = os.environ.get("EGOHMR_TEST_XLA_CACHE",
                                os.path.join(tempfile.gettempdir(), "egohmr_jax_test_xla_cache"))
 
@@ -60,6 +80,7 @@ def pytest_xdist_auto_num_workers(config):
     its own programs (with `--dist loadscope` a module's fixtures are built in one worker), so
     past a few workers they cost memory more than they save time."""
     return min(4, len(os.sched_getaffinity(0)))
+
 
 
 @pytest.fixture(scope="session")
