@@ -8,6 +8,7 @@ import pytest
 from egohmr_jax import train as train_mod
 from egohmr_jax.nets.discriminator import Discriminator
 from egohmr_jax.nets.egohmr import EgoHMR
+from egohmr_jax.train import optim
 
 pytestmark = pytest.mark.usefixtures("persistent_xla_cache")
 
@@ -48,6 +49,23 @@ def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, schedule
     # The last logged losses agree too (same batches, same keys).
     last = lambda run: train_mod.read_metrics(run / "metrics.jsonl")[-1]["loss"]  # noqa: E731
     assert last(tmp_path / "straight") == last(tmp_path / "split")
+
+
+def test_a_checkpoint_of_the_other_optimizer_layout_resumes_converted(memory_data, tmp_path,
+                                                                        tiny_cfg, trees_equal):
+    """A run saved with the flat layout (the only one before train.optimizer_layout) resumes
+    in the per-leaf one: its moments converted exactly, its steps continued."""
+    run = tmp_path / "run"
+    train_mod.train(tiny_cfg(num_steps=2, optimizer_layout="flat"), run, progress=False)
+    flat, _, _ = _restore(run, tiny_cfg(optimizer_layout="flat"))
+    per_leaf, _, step = _restore(run, tiny_cfg())
+    assert step == 2 and optim.layout_of(per_leaf.opt_state, per_leaf.params) == "per_leaf"
+    assert trees_equal(per_leaf.opt_state, optim.to_layout(flat.opt_state, flat.params, "per_leaf"))
+    assert trees_equal(per_leaf.disc_opt_state,
+                       optim.to_layout(flat.disc_opt_state, flat.disc_params, "per_leaf"))
+    assert trees_equal(per_leaf.params, flat.params)
+    out = train_mod.train(tiny_cfg(num_steps=3), run, resume=True, progress=False)
+    assert out["start_step"] == 2 and out["steps"] == 3
 
 
 def test_interrupted_or_damaged_latest_checkpoint_is_not_used(memory_data, tmp_path, tiny_cfg):

@@ -5,6 +5,7 @@ import json
 import jax
 import jax.flatten_util
 import numpy as np
+import optax
 import pytest
 
 from egohmr_jax import runs
@@ -164,6 +165,36 @@ def test_cosine_schedule_warms_up_decays_to_zero_and_drives_both_optimizers():
         assert float(jax.numpy.max(jax.numpy.abs(updates["w"]))) == 0.0
     with pytest.raises(ValueError, match="lr_schedule"):
         train_mod.learning_rate_schedule(1e-3, "step")
+
+
+def test_both_optimizer_layouts_make_the_same_updates_and_convert_exactly():
+    rng = np.random.default_rng(0)
+    params = {"a": {"kernel": rng.normal(size=(3, 4)).astype(np.float32)},
+              "b": rng.normal(size=(5,)).astype(np.float32)}
+    per_leaf = optim.make_optimizer("adamw", 1e-2, 1e-4, 1.0, "per_leaf")
+    flat = optim.make_optimizer("adamw", 1e-2, 1e-4, 1.0, "flat")
+    p1, s1 = params, per_leaf.init(params)
+    p2, s2 = params, flat.init(params)
+    assert optim.layout_of(s1, params) == "per_leaf" and optim.layout_of(s2, params) == "flat"
+    for _ in range(3):
+        grads = jax.tree.map(lambda x: rng.normal(size=x.shape).astype(np.float32), params)
+        u1, s1 = per_leaf.update(grads, s1, p1)
+        u2, s2 = flat.update(grads, s2, p2)
+        p1, p2 = optax.apply_updates(p1, u1), optax.apply_updates(p2, u2)
+    for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p2)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    converted = optim.to_layout(s2, params, "per_leaf")
+    assert jax.tree.structure(converted) == jax.tree.structure(s1)
+    for x, y in zip(jax.tree.leaves(converted), jax.tree.leaves(s1)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    # Exact both ways, and a no-op in the state's own layout.
+    back = optim.to_layout(converted, params, "flat")
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(s2)))
+    assert jax.tree.structure(optim.to_layout(s1, params, "per_leaf")) == jax.tree.structure(s1)
+    abstract = jax.eval_shape(lambda s: optim.to_layout(s, params, "flat"), s1)
+    assert jax.tree.structure(abstract) == jax.tree.structure(s2)
+    with pytest.raises(ValueError, match="optimizer_layout"):
+        optim.make_optimizer("adam", 1e-4, 0.0, None, "packed")
 
 
 def test_an_epoch_based_cosine_run_decays_over_its_whole_length(tiny_cfg):

@@ -50,6 +50,7 @@ ReweightKind = Literal["learned", "fixed"]
 HeadKind = Literal["diffusion", "regression"]
 PredictionKind = Literal["eps", "x0"]
 OptimizerName = Literal["adamw", "adam"]
+OptimizerLayout = Literal["per_leaf", "flat"]
 LRScheduleKind = Literal["constant", "cosine"]
 FeetKind = Literal["joints", "toes"]
 Gender = Literal["neutral", "male", "female"]
@@ -307,6 +308,11 @@ class TrainConfig(_Section):
     disc_learning_rate: PositiveFloat = 1e-4
     disc_weight_decay: NonNegativeFloat = 1e-4
     disc_grad_clip: NonNegativeFloat | None = None
+    # How the optimiser moments are laid out: "per_leaf" (one array per parameter, as the
+    # parameters) or "flat" (optax.flatten: one vector; fewer HLO ops, so a faster compile,
+    # but every step copies the gradients and parameters into it). Checkpoints of either
+    # layout resume in the other.
+    optimizer_layout: OptimizerLayout = "per_leaf"
     use_discriminator: bool = True           # False: no adversarial term, no discriminator update
     seed: int = 0
     max_nonfinite: PositiveInt = 10          # stop after this many non-finite steps in a row

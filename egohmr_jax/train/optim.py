@@ -6,14 +6,18 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import optax
 
 from egohmr_jax.config import Config, TrainConfig
 
-__all__ = ["LR_SCHEDULES", "decay_steps", "learning_rate_schedule", "make_optimizer",
-           "optimizer_key", "optimizers", "total_steps", "with_run_length"]
+__all__ = ["LAYOUTS", "LR_SCHEDULES", "decay_steps", "learning_rate_schedule", "make_optimizer",
+           "layout_of", "optimizer_key", "optimizers", "to_layout", "total_steps", "with_run_length"]
 
 LR_SCHEDULES = ("constant", "cosine")
+LAYOUTS = ("per_leaf", "flat")
 
 
 def learning_rate_schedule(peak: float, kind: str = "constant", warmup_steps: int = 0,
@@ -29,11 +33,15 @@ def learning_rate_schedule(peak: float, kind: str = "constant", warmup_steps: in
     return optax.warmup_cosine_decay_schedule(0.0, peak, warmup_steps, decay_steps, end_value=0.0)
 
 
-def make_optimizer(name: str, learning_rate, weight_decay: float,
-                   grad_clip: float | None) -> optax.GradientTransformation:
+def make_optimizer(name: str, learning_rate, weight_decay: float, grad_clip: float | None,
+                   layout: str = "per_leaf") -> optax.GradientTransformation:
     """Adam or AdamW with optional global-norm gradient clipping (applied first).
 
-    learning_rate: a float or an optax schedule (see learning_rate_schedule)."""
+    learning_rate: a float or an optax schedule (see learning_rate_schedule).
+    layout: "per_leaf" (moments shaped as the parameters) or "flat" (optax.flatten: the
+    same update on one vector of every parameter; see `to_layout`)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"train.optimizer_layout must be one of {LAYOUTS}, got {layout!r}")
     if name == "adamw":
         opt = optax.adamw(learning_rate, weight_decay=weight_decay)
     elif name == "adam":
@@ -42,9 +50,59 @@ def make_optimizer(name: str, learning_rate, weight_decay: float,
         raise ValueError(f"train.optimizer must be 'adam' or 'adamw', got {name!r}")
     if grad_clip is not None and grad_clip > 0:
         opt = optax.chain(optax.clip_by_global_norm(grad_clip), opt)
-    # One flat vector instead of a few hundred leaves: the same element-wise update, with far
-    # fewer HLO ops (and so a much faster compile of the train step).
-    return optax.flatten(opt)
+    # "flat": far fewer HLO ops (a faster compile), but each step concatenates the gradients
+    # and parameters and slices the update apart: three more passes over every parameter, a
+    # fifth of the paper-size bf16 step on a CPU (docs/benchmarks.md).
+    return optax.flatten(opt) if layout == "flat" else opt
+
+
+def to_layout(opt_state, params, layout: str):
+    """An optimiser state of either layout (of `make_optimizer` over `params`) in `layout`.
+
+    The flat layout is the per-leaf one with every parameter-shaped subtree raveled in
+    jax.tree.leaves order (what optax.flatten does), so the conversion is exact either way.
+    Works on arrays and on jax.ShapeDtypeStruct trees alike.
+    """
+    if layout not in LAYOUTS:
+        raise ValueError(f"optimizer layout must be one of {LAYOUTS}, got {layout!r}")
+    leaves, treedef = jax.tree.flatten(params)
+    sizes = [int(np.prod(leaf.shape)) for leaf in leaves]
+    total = sum(sizes)
+    if layout == "flat":
+        def is_moment(node):
+            return jax.tree.structure(node) == treedef
+
+        def ravel(node):
+            if not is_moment(node):
+                return node
+            parts = jax.tree.leaves(node)
+            if isinstance(parts[0], jax.ShapeDtypeStruct):
+                return jax.ShapeDtypeStruct((total,), parts[0].dtype)
+            return jnp.concatenate([jnp.ravel(x) for x in parts])
+
+        return jax.tree.map(ravel, opt_state, is_leaf=is_moment)
+
+    offsets = np.cumsum([0, *sizes])
+
+    def unravel(leaf):
+        if getattr(leaf, "shape", None) != (total,):
+            return leaf
+        if isinstance(leaf, jax.ShapeDtypeStruct):
+            parts = [jax.ShapeDtypeStruct(p.shape, leaf.dtype) for p in leaves]
+        else:
+            parts = [leaf[offsets[i]:offsets[i + 1]].reshape(p.shape) for i, p in enumerate(leaves)]
+        return jax.tree.unflatten(treedef, parts)
+
+    return jax.tree.map(unravel, opt_state)
+
+
+def layout_of(opt_state, params) -> str:
+    """The layout of an optimiser state over `params` (the first of LAYOUTS when both fit)."""
+    structure = jax.tree.structure(opt_state)
+    for layout in LAYOUTS:
+        if jax.tree.structure(to_layout(opt_state, params, layout)) == structure:
+            return layout
+    raise ValueError("the optimiser state is in neither layout of these parameters")
 
 
 def decay_steps(t: TrainConfig) -> int | None:
@@ -77,9 +135,10 @@ def optimizers(cfg: Config) -> tuple[optax.GradientTransformation, optax.Gradien
     def rate(peak):
         return learning_rate_schedule(peak, t.lr_schedule, t.warmup_steps, decay_steps(t))
 
-    gen = make_optimizer(t.optimizer, rate(t.learning_rate), t.weight_decay, t.grad_clip)
+    gen = make_optimizer(t.optimizer, rate(t.learning_rate), t.weight_decay, t.grad_clip,
+                         t.optimizer_layout)
     disc = make_optimizer(t.optimizer, rate(t.disc_learning_rate), t.disc_weight_decay,
-                          t.disc_grad_clip)
+                          t.disc_grad_clip, t.optimizer_layout)
     return gen, disc
 
 
@@ -89,4 +148,4 @@ def optimizer_key(t: TrainConfig) -> tuple:
     # a new step for every num_steps.
     schedule = (t.lr_schedule,) if t.lr_schedule == "constant" else (t.lr_schedule, t.warmup_steps, decay_steps(t))
     return (t.optimizer, t.learning_rate, schedule, t.weight_decay, t.grad_clip,
-            t.disc_learning_rate, t.disc_weight_decay, t.disc_grad_clip)
+            t.disc_learning_rate, t.disc_weight_decay, t.disc_grad_clip, t.optimizer_layout)
