@@ -75,7 +75,7 @@ train:
   # The flat layout of the results this benchmark's docs report (README demo, ablations,
   # learning curves): the layout changes the order in which the gradient norm is summed, and
   # 800 steps turn that into another run (per_leaf: EgoHMR 102.7 mm against 99.9, within the
-  # 2.4 mm seed spread). The other configs take the faster per-leaf default.
+  # 2.4 mm seed spread). egopw, echp and synthetic_paper take the faster per-leaf default.
   optimizer_layout: flat
   log_every: 25
   val_every: 400
