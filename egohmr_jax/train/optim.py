@@ -51,8 +51,8 @@ def make_optimizer(name: str, learning_rate, weight_decay: float, grad_clip: flo
     if grad_clip is not None and grad_clip > 0:
         opt = optax.chain(optax.clip_by_global_norm(grad_clip), opt)
     # "flat": far fewer HLO ops (a faster compile), but each step concatenates the gradients
-    # and parameters and slices the update apart: three more passes over every parameter, a
-    # fifth of the paper-size bf16 step on a CPU (docs/benchmarks.md).
+    # and parameters and slices the update apart: three more passes over every parameter,
+    # which made the paper-size bf16 step 1.16-1.36x slower on a CPU (docs/benchmarks.md).
     return optax.flatten(opt) if layout == "flat" else opt
 
 
