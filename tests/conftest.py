@@ -82,7 +82,6 @@ def pytest_xdist_auto_num_workers(config):
     return min(4, len(os.sched_getaffinity(0)))
 
 
-
 @pytest.fixture(scope="session")
 def xla_cache_dir():
     return XLA_CACHE_DIR
