@@ -77,7 +77,8 @@ def worker_jax(args) -> dict:
 
     # The model's own encoder (its convolution layout and precision), alone at batch 1.
     encoder = ResNet(stage_sizes=cfg.model.encoder_stage_sizes, width=cfg.model.encoder_width,
-                     dtype=COMPUTE_DTYPES[cfg.train.compute_dtype], conv_impl=cfg.model.encoder_conv)
+                     dtype=COMPUTE_DTYPES[cfg.train.compute_dtype], conv_impl=cfg.model.encoder_conv,
+                     norm_impl=cfg.model.encoder_norm)
     one = jnp.asarray(b["image"][:1])
     enc_vars = encoder.init(jax.random.key(2), one, train=False)
     timed("resnet_b1", lambda v, x: encoder.apply(v, x, train=False), enc_vars, one)

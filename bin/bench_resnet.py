@@ -19,6 +19,7 @@ optimiser is not the point here). Forward = eval mode.
     python bin/bench_resnet.py                                  # xla matmul1x1 matmul torch
     python bin/bench_resnet.py --variants xla bf16 torch torch_bf16
     python bin/bench_resnet.py --size tiny --steps 1 --no-write
+    python bin/bench_resnet.py --variants bf16_matmul --encoder-norm flax --no-write  # lever check
 
 Writes the "## ResNet-50 encoder" section of docs/benchmarks.md (``--no-write``: print only).
 """
@@ -49,7 +50,7 @@ def worker_jax(args) -> dict:
     dtype = jnp.bfloat16 if args.variant.startswith("bf16") else jnp.float32
     impl = args.variant.removeprefix("bf16_")
     conv_impl = impl if impl in ("matmul1x1", "matmul") else "xla"
-    model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl)
+    model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl, norm_impl=args.encoder_norm)
     x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (args.batch, size, size, 3)), jnp.float32)
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=False))(x)
     bl.reset_peak_rss()
@@ -147,7 +148,8 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
         "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul = `ResNet(conv_impl=...)`: the 1x1 convolutions /",
         "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params, lax",
         "convolutions; bf16_matmul1x1 / bf16_matmul = bf16 with those convolutions as mixed_matmul;",
-        "torch_cl = channels_last; torch_bf16 = autocast bfloat16.",
+        "torch_cl = channels_last; torch_bf16 = autocast bfloat16. JAX BatchNorm: "
+        f"`norm_impl=\"{args.encoder_norm}\"` (`model.encoder_norm`).",
         "",
         f"Command: `{bl.command_line()}`",
     ]
@@ -162,6 +164,8 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--variants", nargs="+", choices=JAX_VARIANTS + TORCH_VARIANTS,
                         default=["xla", "matmul1x1", "matmul", "torch"])
+    parser.add_argument("--encoder-norm", choices=("flax", "fused"), default="fused",
+                        help="the JAX variants' ResNet norm_impl (model.encoder_norm; default fused)")
     parser.add_argument("--section", default=SECTION)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--worker", choices=("jax", "torch"), help=argparse.SUPPRESS)
@@ -174,7 +178,8 @@ def main(argv=None) -> int:
         return 0
 
     load_start = bl.load_average()
-    common = ["--size", args.size, "--steps", str(args.steps), "--warmup", str(args.warmup), "--batch", str(args.batch)]
+    common = ["--size", args.size, "--steps", str(args.steps), "--warmup", str(args.warmup), "--batch", str(args.batch),
+              "--encoder-norm", args.encoder_norm]
     res = {}
     for variant in args.variants:
         worker = "torch" if variant in TORCH_VARIANTS else "jax"

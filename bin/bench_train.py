@@ -15,6 +15,7 @@ framework runs in its own worker process so that peak resident memory is its own
     python bin/bench_train.py --precisions bfloat16 # train.compute_dtype=bfloat16 vs torch autocast bf16
     python bin/bench_train.py --encoder-conv xla    # another model.encoder_conv (lever check)
     python bin/bench_train.py --optimizer-layout flat  # another train.optimizer_layout (lever check)
+    python bin/bench_train.py --encoder-norm flax      # another model.encoder_norm (lever check)
 
 Each precision is a value of ``train.compute_dtype`` for JAX (bfloat16: mixed precision, see
 egohmr_jax.nets.precision) and, for the peer, float32 or ``torch.autocast("cpu", bfloat16)``.
@@ -316,6 +317,8 @@ def worker_jax(args) -> dict:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_conv=args.encoder_conv))
     if args.optimizer_layout:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, optimizer_layout=args.optimizer_layout))
+    if args.encoder_norm:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm))
     bl.reset_peak_rss()
     batch_np = random_batch(cfg, args.batch)
     model, disc = EgoHMR(cfg.model), Discriminator()
@@ -415,6 +418,7 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
 
     conv = args.encoder_conv or load_cfg("paper").model.encoder_conv
     layout = args.optimizer_layout or load_cfg("paper").train.optimizer_layout
+    norm = args.encoder_norm or load_cfg("paper").model.encoder_norm
     # Without jax initialised in this (parent) process: the workers run on the CPU.
     resolved = ", ".join(f"{p}: {resolve_conv_impl(conv, p, 'cpu')}" for p in dict.fromkeys(p for _, p in results))
     lines = [
@@ -428,7 +432,7 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
         "`torch.autocast(\"cpu\", bfloat16)` for the peer;",
         f"{args.steps} timed steps after {args.warmup} warm-up; JAX encoder convolutions: "
         f"`model.encoder_conv={conv}`" + (f" ({resolved})" if conv == "auto" else "")
-        + f"; optimiser moments: `train.optimizer_layout={layout}`.",
+        + f"; BatchNorm: `model.encoder_norm={norm}`; optimiser moments: `train.optimizer_layout={layout}`.",
         "",
         bl.machine_line(load_start, load_end),
         f"Measured float32 matmul peak (2048^2): jax {peak['jax']:.0f} GFLOP/s, torch {peak.get('torch', float('nan')):.0f} GFLOP/s.",
@@ -470,6 +474,8 @@ def main(argv=None) -> int:
                         help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--optimizer-layout", choices=("per_leaf", "flat"),
                         help="train.optimizer_layout of the JAX run (default: the config's)")
+    parser.add_argument("--encoder-norm", choices=("flax", "fused"),
+                        help="model.encoder_norm of the JAX run (default: the config's)")
     parser.add_argument("--no-donate", action="store_true", help="do not donate the train state (lever check)")
     parser.add_argument("--channels-last", action="store_true", help="torch peer in channels_last layout")
     parser.add_argument("--section", default=SECTION, help="docs/benchmarks.md section to replace")
@@ -492,6 +498,7 @@ def main(argv=None) -> int:
     jax_extra = (["--xla-xnnpack"] if args.xla_xnnpack else []) + (["--no-donate"] if args.no_donate else [])
     jax_extra += ["--encoder-conv", args.encoder_conv] if args.encoder_conv else []
     jax_extra += ["--optimizer-layout", args.optimizer_layout] if args.optimizer_layout else []
+    jax_extra += ["--encoder-norm", args.encoder_norm] if args.encoder_norm else []
     torch_extra = ["--channels-last"] if args.channels_last else []
     sizes = ("paper", "tiny") if args.size == "both" else (args.size,)
     results = {}

@@ -40,6 +40,10 @@ model:
   head_hidden: 128
   regression_width: 256
   regression_stages: 2
+  # flax's BatchNorm under autodiff, as in the results the docs report: the fused VJP (the
+  # default) rounds the gradients differently (a few ulp), and 800 steps turn that into
+  # another run, as with train.optimizer_layout below.
+  encoder_norm: flax
   # The diffusion settings of this demo, not the paper's (configs/egopw.yaml keeps those).
   # Measured on one 4,000-frame set, 600 steps, PA-MPJPE (a) / (b) on the test subjects, mean
   # pose 114.2 mm, direct regression 99.2 mm:

@@ -44,6 +44,7 @@ ScheduleKind = Literal["paper", "linear", "cosine"]
 VarianceKind = Literal["beta", "posterior", "authors"]
 NormKind = Literal["group", "batch", "none"]
 ConvImpl = Literal["auto", "xla", "matmul", "matmul1x1"]
+NormImpl = Literal["flax", "fused"]
 ComputeDtype = Literal["float32", "bfloat16", "float16", "float64"]
 TrainComputeDtype = Literal["float32", "bfloat16"]
 ReweightKind = Literal["learned", "fixed"]
@@ -80,7 +81,10 @@ class ModelConfig(_Section):
     float32 or equal to ``train.compute_dtype``, see nets.egohmr.resolve_compute_dtype); ``encoder_conv`` how
     convolutions are computed (see nets.resnet.ResNet.conv_impl: the same function and
     parameters; "matmul1x1" trains ResNet-50 1.5x faster than "xla" on CPU; "auto", the
-    default, is "matmul" for bfloat16 on CPU and "matmul1x1" otherwise, docs/benchmarks.md).
+    default, is "matmul" for bfloat16 on CPU and "matmul1x1" otherwise, docs/benchmarks.md);
+    ``encoder_norm`` how BatchNorm and the ReLU and residual sum after it are differentiated
+    (see nets.resnet.ResNet.norm_impl: "fused", the default, one hand-written VJP; "flax",
+    ``nn.BatchNorm`` under autodiff; the same variables and float32 forward).
     Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
     (must equal their sum, 2048), sinusoid of ``time_embed`` channels through ``time_hidden``,
     ``num_stages`` residual blocks with ``norm``, ``num_groups``, ``dropout``.
@@ -104,6 +108,7 @@ class ModelConfig(_Section):
     encoder_width: PositiveInt = 64
     encoder_dtype: ComputeDtype = "float32"
     encoder_conv: ConvImpl = "auto"
+    encoder_norm: NormImpl = "fused"
 
     pose_proj: PositiveInt = 512
     feature_proj: PositiveInt = 1024

@@ -128,8 +128,8 @@ def blend_lower_body(pose6d_full: jax.Array, pose6d_local: jax.Array, weights: j
 
 class EgoHMR(nn.Module):
     """EgoHMR. ``encoder_cls`` (default ``nets.resnet.ResNet``, built with
-    ``conv_impl=cfg.encoder_conv``) must accept ``(stage_sizes=, width=, dtype=)`` and map
-    (B, H, W, 3) to (B, cfg.feature_dim).
+    ``conv_impl=cfg.encoder_conv`` and ``norm_impl=cfg.encoder_norm``) must accept
+    ``(stage_sizes=, width=, dtype=)`` and map (B, H, W, 3) to (B, cfg.feature_dim).
 
     ``compute_dtype`` ("float32" or "bfloat16", from ``train.compute_dtype``, see
     :func:`build_model`): with "bfloat16" the encoders compute in bf16 (activations stored in
@@ -155,7 +155,7 @@ class EgoHMR(nn.Module):
         encoder_dtype = self.compute_dtype if mixed else cfg.encoder_dtype
         enc_kwargs = dict(stage_sizes=cfg.encoder_stage_sizes, width=cfg.encoder_width, dtype=COMPUTE_DTYPES[encoder_dtype])
         if self.encoder_cls is None:
-            encoder = partial(ResNet, conv_impl=cfg.encoder_conv)
+            encoder = partial(ResNet, conv_impl=cfg.encoder_conv, norm_impl=cfg.encoder_norm)
         else:
             encoder = self.encoder_cls
         self.encoder_full = encoder(**enc_kwargs)

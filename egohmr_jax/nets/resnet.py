@@ -27,6 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from . import batch_norm
 from .precision import is_mixed, mixed_matmul
 
 # torchvision's BatchNorm2d defaults, written in Flax's convention (momentum is the weight of
@@ -39,6 +40,7 @@ EXPANSION = 4
 
 
 CONV_IMPLS = ("auto", "xla", "matmul", "matmul1x1")
+NORM_IMPLS = ("flax", "fused")
 
 
 def resolve_conv_impl(impl: str, dtype: Any, platform: str | None = None) -> str:
@@ -123,10 +125,23 @@ def _conv(
     )
 
 
-def _batch_norm(
-    train: bool, name: str, dtype: Any, param_dtype: Any, zero_scale: bool = False
-) -> nn.BatchNorm:
-    return nn.BatchNorm(
+def _normalise(
+    x: jnp.ndarray,
+    train: bool,
+    name: str,
+    dtype: Any,
+    param_dtype: Any,
+    impl: str,
+    relu: bool,
+    residual: jnp.ndarray | None = None,
+    zero_scale: bool = False,
+) -> jnp.ndarray:
+    """``relu(bn(x) + residual)`` (each part optional) with BatchNorm variables under ``name``.
+
+    impl "flax" is ``nn.BatchNorm`` followed by the sum and ReLU as separate ops; "fused" is
+    :class:`nets.batch_norm.BatchNorm`, the same forward with one hand-written VJP for all three.
+    """
+    options = dict(
         use_running_average=not train,
         momentum=BN_MOMENTUM,
         epsilon=BN_EPSILON,
@@ -135,6 +150,12 @@ def _batch_norm(
         scale_init=nn.initializers.zeros if zero_scale else nn.initializers.ones,
         name=name,
     )
+    if impl == "fused":
+        return batch_norm.BatchNorm(relu=relu, **options)(x, residual)
+    y = nn.BatchNorm(**options)(x)
+    if residual is not None:
+        y = residual + y
+    return nn.relu(y) if relu else y
 
 
 class Bottleneck(nn.Module):
@@ -148,23 +169,25 @@ class Bottleneck(nn.Module):
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
     conv_impl: str = "xla"
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool) -> jnp.ndarray:
         out_features = EXPANSION * self.width
         impl = resolve_conv_impl(self.conv_impl, self.dtype)
         conv = partial(_conv, dtype=self.dtype, param_dtype=self.param_dtype, impl=impl)
-        norm = partial(_batch_norm, train, dtype=self.dtype, param_dtype=self.param_dtype)
-        y = nn.relu(norm("bn1")(conv(self.width, 1, 1, "conv1")(x)))
-        y = nn.relu(norm("bn2")(conv(self.width, 3, self.stride, "conv2")(y)))
+        norm = partial(_normalise, train=train, dtype=self.dtype, param_dtype=self.param_dtype,
+                       impl=self.norm_impl)
+        y = norm(conv(self.width, 1, 1, "conv1")(x), name="bn1", relu=True)
+        y = norm(conv(self.width, 3, self.stride, "conv2")(y), name="bn2", relu=True)
+        y = conv(out_features, 1, 1, "conv3")(y)
+        shortcut = x
+        if x.shape[-1] != out_features or self.stride != 1:
+            shortcut = conv(out_features, 1, self.stride, "downsample_conv")(x)
+            shortcut = norm(shortcut, name="downsample_bn", relu=False)
         # Zero scale makes every residual block start as the identity (Goyal et al. 2017),
         # which keeps a freshly initialised deep encoder's activations bounded.
-        y = norm("bn3", zero_scale=True)(conv(out_features, 1, 1, "conv3")(y))
-
-        if x.shape[-1] != out_features or self.stride != 1:
-            x = conv(out_features, 1, self.stride, "downsample_conv")(x)
-            x = norm("downsample_bn")(x)
-        return nn.relu(x + y)
+        return norm(y, name="bn3", relu=True, residual=shortcut, zero_scale=True)
 
 
 class ResNet(nn.Module):
@@ -183,6 +206,9 @@ class ResNet(nn.Module):
         "auto" (one of those by precision and platform, see :func:`resolve_conv_impl`).
         Same parameters and the same function up to float rounding; only speed and memory
         differ (docs/benchmarks.md).
+      norm_impl: "flax" (``nn.BatchNorm``, then the residual sum and ReLU) or "fused"
+        (:class:`nets.batch_norm.BatchNorm`: the same variables and float32 forward, with one
+        hand-written VJP for the normalisation, sum and ReLU).
 
     Call: `__call__(x, train)` with x of shape (..., H, W, 3), float, already normalised.
     `train=True` uses batch statistics and updates 'batch_stats' (apply with
@@ -196,6 +222,7 @@ class ResNet(nn.Module):
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
     conv_impl: str = "xla"
+    norm_impl: str = "flax"
 
     @property
     def num_features(self) -> int:
@@ -211,11 +238,13 @@ class ResNet(nn.Module):
                 "(convert and normalise in the data transforms)"
             )
         conv_impl = resolve_conv_impl(self.conv_impl, self.dtype)
+        if self.norm_impl not in NORM_IMPLS:
+            raise ValueError(f"ResNet: unknown norm_impl {self.norm_impl!r}; expected one of {NORM_IMPLS}")
         batch_shape = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:]).astype(self.dtype)
 
         x = _conv(self.width, 7, 2, "conv1", self.dtype, self.param_dtype, conv_impl)(x)
-        x = nn.relu(_batch_norm(train, "bn1", self.dtype, self.param_dtype)(x))
+        x = _normalise(x, train, "bn1", self.dtype, self.param_dtype, self.norm_impl, relu=True)
         # Padding with -inf (Flax's max_pool default) matches torch's implicit padding.
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
 
@@ -227,6 +256,7 @@ class ResNet(nn.Module):
                     dtype=self.dtype,
                     param_dtype=self.param_dtype,
                     conv_impl=conv_impl,
+                    norm_impl=self.norm_impl,
                     name=f"layer{stage + 1}_{block}",
                 )(x, train)
 

@@ -231,14 +231,16 @@ def test_width_and_depth_knobs_set_the_feature_size():
 
 
 # matmul1x1's 1x1 convolutions are matmul's MatmulConv, so one odd size checks its wiring.
-@pytest.mark.parametrize("impl,size", [("matmul", 32), ("matmul", 29), ("matmul1x1", 29)])
-def test_matmul_convolutions_compute_the_same_function_and_gradients(tiny, impl, size):
+@pytest.mark.parametrize(
+    "impl,size,norm", [("matmul", 32, "flax"), ("matmul", 29, "flax"), ("matmul1x1", 29, "flax"), ("xla", 29, "fused")]
+)
+def test_conv_and_norm_impls_compute_the_same_function_and_gradients(tiny, impl, size, norm):
     # float64, because train-mode BatchNorm over a batch of two amplifies float32 rounding
     # (1e-3 apart in float32); odd sizes exercise the bounds of strided 3x3 / 7x7 patches.
     _, _, variables, _, _ = tiny
     with jax.enable_x64(True):
         kw = dict(dtype=jnp.float64, param_dtype=jnp.float64)
-        reference, other = ResNetTiny(**kw), ResNetTiny(conv_impl=impl, **kw)
+        reference, other = ResNetTiny(**kw), ResNetTiny(conv_impl=impl, norm_impl=norm, **kw)
         v64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), variables)
         x = jnp.asarray(_images(3, (2, size, size, 3)), jnp.float64)
         assert jax.tree_util.tree_structure(_init(other, x)) == jax.tree_util.tree_structure(v64)
@@ -264,6 +266,11 @@ def test_matmul_convolutions_compute_the_same_function_and_gradients(tiny, impl,
 def test_unknown_conv_impl_is_rejected():
     with pytest.raises(ValueError, match="conv_impl 'winograd'"):
         _init(ResNetTiny(conv_impl="winograd"), _images(0))
+
+
+def test_unknown_norm_impl_is_rejected():
+    with pytest.raises(ValueError, match="norm_impl 'group'"):
+        _init(ResNetTiny(norm_impl="group"), _images(0))
 
 
 def test_auto_conv_impl_is_matmul_for_bfloat16_on_cpu_and_matmul1x1_otherwise():
