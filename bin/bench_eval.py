@@ -27,6 +27,7 @@ Writes the "## Evaluation" section of docs/benchmarks.md, or "## Video predictio
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -52,6 +53,8 @@ def worker_jax(args) -> dict:
     from egohmr_jax.predict import Predictor
 
     cfg = with_precision(load_cfg(args.size), args.precision)
+    if args.encoder_conv:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_conv=args.encoder_conv))
     model = build_model(cfg)  # computes in train.compute_dtype, as a run's evaluation does
     variables = init_variables(model, jax.random.key(0), cfg.data.image_size, cfg.data.zoom_size)
     body = load_body(cfg.body)
@@ -228,7 +231,8 @@ def report(res: dict, args, load_start: float, load_end: float) -> str:
         "`bin/bench_eval.py`: evaluation = `sample_poses` (encoders once per image, reverse chains",
         "vmapped over K) + SMPL joints of every sample, jitted as in `egohmr_jax.evaluate`; the PyTorch",
         "peer (bench_train.py's network, no SMPL) runs the same encoders once and the chains on K x B rows.",
-        f"Size {args.size} ({args.image_size} / {args.zoom_size} px), {args.precision} (JAX `train.compute_dtype`;",
+        f"Size {args.size} ({args.image_size} / {args.zoom_size} px), {args.precision} (JAX `train.compute_dtype`"
+        + (f", `model.encoder_conv={args.encoder_conv}`" if args.encoder_conv else "") + ";",
         "PyTorch float32 or autocast bf16), random weights; the denoisers' first layer multiplies the",
         "condition and time projections once per image (`nets.mlp.SplitDense`); median of",
         f"{args.steps} runs after {args.warmup} warm-up. `Predictor` samples from the serving form",
@@ -279,6 +283,8 @@ def main(argv=None) -> int:
     parser.add_argument("--video-batch", type=int, default=8, help="batch size of the batched video predict")
     parser.add_argument("--video-only", action="store_true",
                         help="only the video benchmark (JAX; no PyTorch needed), into its own section")
+    parser.add_argument("--encoder-conv", choices=("auto", "xla", "matmul", "matmul1x1", "matmul_small"),
+                        help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
     parser.add_argument("--no-video", action="store_true", help="skip the video rows (K ratio and latency only)")
     parser.add_argument("--section", default=SECTION)
@@ -298,6 +304,7 @@ def main(argv=None) -> int:
                    "--batch", str(args.batch), "--predict-samples", str(args.predict_samples),
                    "--samples", *map(str, args.samples), "--video-frames", str(args.video_frames),
                    "--video-batch", str(args.video_batch), "--precision", args.precision]
+    argv_common += ["--encoder-conv", args.encoder_conv] if args.encoder_conv else []
     res = {}
     workers = ("video",) if args.video_only else ("jax", "torch") if args.no_video else ("jax", "torch", "video")
     for name in workers:

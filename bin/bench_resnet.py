@@ -1,12 +1,13 @@
 #!/usr/bin/env python
-"""Benchmark the ResNet-50 encoder at 384 px, forward and train step, JAX variants vs PyTorch.
+"""Benchmark the ResNet-50 encoder at 384 px (``--size zoom``: the 56 px lower-body one), forward and train step, JAX variants vs PyTorch.
 
 Each variant runs in its own worker process (XLA flags are read once per process):
 
 - ``xla``: ``ResNet(conv_impl="xla")``, lax convolutions, no XLA flags;
 - ``xnnpack``: the same with XLA_FLAGS=--xla_cpu_use_xnnpack=true;
-- ``matmul1x1`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1 convolutions, or every
-  convolution (im2col), computed as plain matmuls; same parameters and function;
+- ``matmul1x1`` / ``matmul_small`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1
+  convolutions (and those onto maps of at most 16 pixels), or every convolution (im2col),
+  computed as plain matmuls; same parameters and function;
 - ``bf16``: bfloat16 compute with float32 parameters, lax convolutions; ``bf16_matmul1x1`` /
   ``bf16_matmul``: the same with the 1x1 / every convolution as ``nets.precision.mixed_matmul``
   (bf16 x bf16 -> float32, what ``train.compute_dtype: bfloat16`` runs); compare with ``torch_bf16``;
@@ -19,6 +20,7 @@ optimiser is not the point here). Forward = eval mode.
     python bin/bench_resnet.py                                  # xla matmul1x1 matmul torch
     python bin/bench_resnet.py --variants xla bf16 torch torch_bf16
     python bin/bench_resnet.py --size tiny --steps 1 --no-write
+    python bin/bench_resnet.py --size zoom --variants matmul1x1 matmul_small torch --no-write
     python bin/bench_resnet.py --variants bf16_matmul --encoder-norm flax --no-write  # lever check
 
 Writes the "## ResNet-50 encoder" section of docs/benchmarks.md (``--no-write``: print only).
@@ -34,9 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "ResNet-50 encoder"
-JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul", "bf16", "bf16_matmul1x1", "bf16_matmul")
+JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul_small", "matmul", "bf16", "bf16_matmul1x1", "bf16_matmul")
 TORCH_VARIANTS = ("torch", "torch_cl", "torch_bf16")
-SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "tiny": ((1, 1, 1, 1), 16, 64)}  # tiny = synthetic_tiny
+# tiny = synthetic_tiny's full-image encoder; zoom = the paper's lower-body encoder.
+SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "zoom": ((3, 4, 6, 3), 64, 56), "tiny": ((1, 1, 1, 1), 16, 64)}
 
 
 def worker_jax(args) -> dict:
@@ -49,7 +52,7 @@ def worker_jax(args) -> dict:
     stages, width, size = SIZES[args.size]
     dtype = jnp.bfloat16 if args.variant.startswith("bf16") else jnp.float32
     impl = args.variant.removeprefix("bf16_")
-    conv_impl = impl if impl in ("matmul1x1", "matmul") else "xla"
+    conv_impl = impl if impl in ("matmul1x1", "matmul_small", "matmul") else "xla"
     model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl, norm_impl=args.encoder_norm)
     x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (args.batch, size, size, 3)), jnp.float32)
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=False))(x)
@@ -88,7 +91,8 @@ def worker_torch(args) -> dict:
 
     stages, width, size = SIZES[args.size]
     torch.manual_seed(0)
-    model = torch_peer(load_cfg(args.size))[0].encoder_full
+    peer = torch_peer(load_cfg("paper" if args.size == "zoom" else args.size))[0]
+    model = peer.encoder_local if args.size == "zoom" else peer.encoder_full
     x = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (args.batch, 3, size, size)).astype(np.float32))
     if args.variant == "torch_cl":
         model, x = model.to(memory_format=torch.channels_last), x.contiguous(memory_format=torch.channels_last)
@@ -145,8 +149,8 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
                    "train GFLOP/s", "peak RSS GiB"], rows),
         "",
         "Variants: xla = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
-        "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul = `ResNet(conv_impl=...)`: the 1x1 convolutions /",
-        "every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params, lax",
+        "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul_small / matmul = `ResNet(conv_impl=...)`: the 1x1",
+        "convolutions / those and the ones onto maps of at most 16 pixels / every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params, lax",
         "convolutions; bf16_matmul1x1 / bf16_matmul = bf16 with those convolutions as mixed_matmul;",
         "torch_cl = channels_last; torch_bf16 = autocast bfloat16. JAX BatchNorm: "
         f"`norm_impl=\"{args.encoder_norm}\"` (`model.encoder_norm`).",

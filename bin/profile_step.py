@@ -47,7 +47,7 @@ def encoder_step(args):
     from egohmr_jax.nets.egohmr import COMPUTE_DTYPES
     from egohmr_jax.nets.resnet import ResNet50
 
-    model = ResNet50(dtype=COMPUTE_DTYPES[args.precision], conv_impl="auto", norm_impl=args.encoder_norm)
+    model = ResNet50(dtype=COMPUTE_DTYPES[args.precision], conv_impl=args.encoder_conv, norm_impl=args.encoder_norm)
     x = jax.random.normal(jax.random.key(1), (args.batch, 384, 384, 3))
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=True))(x[:1])
 
@@ -73,7 +73,8 @@ def train_step(args):
 
     cfg = load_cfg("paper")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=args.precision),
-                              model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm))
+                              model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm,
+                                                        encoder_conv=args.encoder_conv))
     batch_np = random_batch(cfg, args.batch)
     model, disc = EgoHMR(cfg.model), Discriminator()
     holder = [create_train_state(cfg, model, disc, jax.random.key(0), example_batch=batch_np)]
@@ -96,7 +97,9 @@ def eval_step(args):
     from egohmr_jax.nets.egohmr import build_model, init_variables, sample_poses
 
     cfg = load_cfg("paper")
-    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=args.precision))
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=args.precision),
+                              model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm,
+                                                        encoder_conv=args.encoder_conv))
     model = build_model(cfg)
     variables = init_variables(model, jax.random.key(0), cfg.data.image_size, cfg.data.zoom_size)
     body = load_body(cfg.body)
@@ -127,6 +130,8 @@ def main(argv=None) -> int:
     parser.add_argument("--what", choices=("encoder", "train", "eval"), default="encoder")
     parser.add_argument("--precision", choices=("float32", "bfloat16"), default="bfloat16")
     parser.add_argument("--encoder-norm", choices=("flax", "fused"), default="fused")
+    parser.add_argument("--encoder-conv", choices=("auto", "xla", "matmul", "matmul1x1", "matmul_small"),
+                        default="auto")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--samples", type=int, default=10, help="K of --what eval")
     parser.add_argument("--steps", type=int, default=2, help="traced steps (after one warm-up)")
@@ -165,7 +170,8 @@ def main(argv=None) -> int:
         kind[0] += ms
         kind[1] += 1
     total = sum(per_event.values())
-    print(f"{args.what} step, {args.precision}, batch {args.batch}, encoder_norm={args.encoder_norm}: "
+    print(f"{args.what} step, {args.precision}, batch {args.batch}, encoder_norm={args.encoder_norm}, "
+          f"encoder_conv={args.encoder_conv}: "
           f"warm step {warm:.2f} s, {total:.0f} ms of op time per step (summed over threads)")
     chain = sum(ms for name, ms in per_event.items() if "_run_chain" in table.get(name, ("", ""))[1])
     if chain:

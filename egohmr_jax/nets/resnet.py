@@ -39,7 +39,12 @@ BN_EPSILON = 1e-5
 EXPANSION = 4
 
 
-CONV_IMPLS = ("auto", "xla", "matmul", "matmul1x1")
+CONV_IMPLS = ("auto", "xla", "matmul", "matmul1x1", "matmul_small")
+# "matmul_small" computes a k x k convolution as a matmul when its output map has at most this
+# many pixels: XLA:CPU runs a float32 convolution onto a 2x2 map outside its YNNPACK kernels,
+# 27x slower than the im2col matmul (docs/benchmarks.md), and im2col on such a map costs next
+# to no memory.
+SMALL_MAP_PIXELS = 16
 NORM_IMPLS = ("flax", "fused")
 
 
@@ -48,16 +53,30 @@ def resolve_conv_impl(impl: str, dtype: Any, platform: str | None = None) -> str
 
     "auto" is "matmul" for bfloat16 compute on CPU (XLA:CPU runs a bf16 convolution on its
     float32 path, while the im2col matmul reaches the AMX kernels: the paper-size bf16 train
-    step 1.23-1.32x faster than with "matmul1x1", docs/benchmarks.md) and "matmul1x1" otherwise
-    (float32 on CPU, where "matmul" is no faster and costs memory; accelerators, whose
-    convolutions need no im2col). ``platform`` defaults to ``jax.default_backend()``.
+    step 1.23-1.32x faster than with "matmul1x1", docs/benchmarks.md), "matmul_small" for
+    float32 on CPU (where "matmul" on the large maps is no faster and costs memory) and
+    "matmul1x1" on accelerators, whose convolutions need no im2col. ``platform`` defaults to
+    ``jax.default_backend()``.
     """
     if impl not in CONV_IMPLS:
         raise ValueError(f"ResNet: unknown conv_impl {impl!r}; expected one of {CONV_IMPLS}")
     if impl != "auto":
         return impl
     platform = platform or jax.default_backend()
-    return "matmul" if platform == "cpu" and is_mixed(dtype) else "matmul1x1"
+    if platform != "cpu":
+        return "matmul1x1"
+    return "matmul" if is_mixed(dtype) else "matmul_small"
+
+
+def conv_as_matmul(impl: str, kernel: int, out_pixels: int) -> bool:
+    """Whether a resolved ``conv_impl`` computes a ``kernel`` x ``kernel`` convolution whose
+    output map has ``out_pixels`` pixels as a :class:`MatmulConv` (else a lax convolution)."""
+    if impl == "matmul":
+        return True
+    if impl == "xla":
+        return False
+    return kernel == 1 or (impl == "matmul_small" and out_pixels <= SMALL_MAP_PIXELS)
+
 
 _HE_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
 
@@ -106,11 +125,12 @@ class MatmulConv(nn.Module):
 
 
 def _conv(
-    features: int, kernel: int, stride: int, name: str, dtype: Any, param_dtype: Any, impl: str = "xla"
-) -> nn.Module:
-    if impl == "matmul" or (impl == "matmul1x1" and kernel == 1):
-        return MatmulConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype, name=name)
+    x: jnp.ndarray, features: int, kernel: int, stride: int, name: str, dtype: Any, param_dtype: Any, impl: str
+) -> jnp.ndarray:
     pad = kernel // 2
+    out_pixels = ((x.shape[-3] + 2 * pad - kernel) // stride + 1) * ((x.shape[-2] + 2 * pad - kernel) // stride + 1)
+    if conv_as_matmul(impl, kernel, out_pixels):
+        return MatmulConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype, name=name)(x)
     return nn.Conv(
         features,
         (kernel, kernel),
@@ -122,7 +142,7 @@ def _conv(
         # He-normal fan-out, as torchvision initialises its convolutions.
         kernel_init=_HE_FAN_OUT,
         name=name,
-    )
+    )(x)
 
 
 def _normalise(
@@ -178,12 +198,12 @@ class Bottleneck(nn.Module):
         conv = partial(_conv, dtype=self.dtype, param_dtype=self.param_dtype, impl=impl)
         norm = partial(_normalise, train=train, dtype=self.dtype, param_dtype=self.param_dtype,
                        impl=self.norm_impl)
-        y = norm(conv(self.width, 1, 1, "conv1")(x), name="bn1", relu=True)
-        y = norm(conv(self.width, 3, self.stride, "conv2")(y), name="bn2", relu=True)
-        y = conv(out_features, 1, 1, "conv3")(y)
+        y = norm(conv(x, self.width, 1, 1, "conv1"), name="bn1", relu=True)
+        y = norm(conv(y, self.width, 3, self.stride, "conv2"), name="bn2", relu=True)
+        y = conv(y, out_features, 1, 1, "conv3")
         shortcut = x
         if x.shape[-1] != out_features or self.stride != 1:
-            shortcut = conv(out_features, 1, self.stride, "downsample_conv")(x)
+            shortcut = conv(x, out_features, 1, self.stride, "downsample_conv")
             shortcut = norm(shortcut, name="downsample_bn", relu=False)
         # Zero scale makes every residual block start as the identity (Goyal et al. 2017),
         # which keeps a freshly initialised deep encoder's activations bounded.
@@ -202,8 +222,10 @@ class ResNet(nn.Module):
         XLA's bf16 convolutions).
       param_dtype: dtype of params and batch_stats (float32; float64 needs jax x64 mode).
       conv_impl: "xla" (lax convolutions), "matmul1x1" (1x1 convolutions as matmuls),
-        "matmul" (every convolution as a matmul over its patches, see :class:`MatmulConv`) or
-        "auto" (one of those by precision and platform, see :func:`resolve_conv_impl`).
+        "matmul_small" (those and every convolution onto a map of at most SMALL_MAP_PIXELS
+        pixels), "matmul" (every convolution as a matmul over its patches, see
+        :class:`MatmulConv`) or "auto" (one of those by precision and platform, see
+        :func:`resolve_conv_impl`).
         Same parameters and the same function up to float rounding; only speed and memory
         differ (docs/benchmarks.md).
       norm_impl: "flax" (``nn.BatchNorm``, then the residual sum and ReLU) or "fused"
@@ -243,7 +265,7 @@ class ResNet(nn.Module):
         batch_shape = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:]).astype(self.dtype)
 
-        x = _conv(self.width, 7, 2, "conv1", self.dtype, self.param_dtype, conv_impl)(x)
+        x = _conv(x, self.width, 7, 2, "conv1", self.dtype, self.param_dtype, conv_impl)
         x = _normalise(x, train, "bn1", self.dtype, self.param_dtype, self.norm_impl, relu=True)
         # Padding with -inf (Flax's max_pool default) matches torch's implicit padding.
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
