@@ -40,14 +40,27 @@ def set_xla_flags(*flags: str) -> str:
 # ----------------------------------------------------------------------------- machine
 
 
+# The instruction sets the matmul speeds depend on: a virtual machine's "model name" can be the
+# same on CPUs with and without AMX (this project's machine was both on 2026-12-17).
+MATMUL_ISA = ("avx512f", "avx512_bf16", "amx_bf16")
+
+
 def cpu_name() -> str:
+    """The CPU's model name, model number and which of MATMUL_ISA it has (from /proc/cpuinfo)."""
+    fields = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            if not line.strip():
+                break  # the first processor's block is enough
+            key, _, value = line.partition(":")
+            fields[key.strip()] = value.strip()
     except OSError:
         pass
-    return platform.processor() or "unknown CPU"
+    if "model name" not in fields:
+        return platform.processor() or "unknown CPU"
+    flags = set(fields.get("flags", "").split())
+    isa = ", ".join(name if name in flags else f"no {name}" for name in MATMUL_ISA)
+    return f"{fields['model name']} (model {fields.get('model', '?')}; {isa})"
 
 
 def load_average() -> float:
