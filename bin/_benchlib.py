@@ -15,14 +15,19 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Sequence, get_args
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS_MD = ROOT / "docs" / "benchmarks.md"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from egohmr_jax.config.sections import ConvImpl, NormImpl  # noqa: E402  (imports no jax)
+
 XNNPACK_FLAG = "--xla_cpu_use_xnnpack=true"
+# The choices of the scripts' --encoder-conv / --encoder-norm: model.encoder_conv / encoder_norm.
+ENCODER_CONVS = get_args(ConvImpl)
+ENCODER_NORMS = get_args(NormImpl)
 
 
 def set_xla_flags(*flags: str) -> str:

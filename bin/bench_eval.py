@@ -283,7 +283,7 @@ def main(argv=None) -> int:
     parser.add_argument("--video-batch", type=int, default=8, help="batch size of the batched video predict")
     parser.add_argument("--video-only", action="store_true",
                         help="only the video benchmark (JAX; no PyTorch needed), into its own section")
-    parser.add_argument("--encoder-conv", choices=("auto", "xla", "matmul", "matmul1x1", "matmul_small"),
+    parser.add_argument("--encoder-conv", choices=bl.ENCODER_CONVS,
                         help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--xla-xnnpack", action="store_true", help="run JAX with " + bl.XNNPACK_FLAG)
     parser.add_argument("--no-video", action="store_true", help="skip the video rows (K ratio and latency only)")

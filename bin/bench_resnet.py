@@ -168,7 +168,7 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--variants", nargs="+", choices=JAX_VARIANTS + TORCH_VARIANTS,
                         default=["xla", "matmul1x1", "matmul", "torch"])
-    parser.add_argument("--encoder-norm", choices=("flax", "fused"), default="fused",
+    parser.add_argument("--encoder-norm", choices=bl.ENCODER_NORMS, default="fused",
                         help="the JAX variants' ResNet norm_impl (model.encoder_norm; default fused)")
     parser.add_argument("--section", default=SECTION)
     parser.add_argument("--no-write", action="store_true")

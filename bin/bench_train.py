@@ -470,11 +470,11 @@ def main(argv=None) -> int:
     parser.add_argument("--bf16", action="store_true", help="same as --precisions bfloat16")
     parser.add_argument("--jax-only", action="store_true", help="skip the PyTorch peer (lever checks)")
     parser.add_argument("--precision", choices=PRECISIONS, default="float32", help=argparse.SUPPRESS)
-    parser.add_argument("--encoder-conv", choices=("auto", "xla", "matmul", "matmul1x1", "matmul_small"),
+    parser.add_argument("--encoder-conv", choices=bl.ENCODER_CONVS,
                         help="model.encoder_conv of the JAX run (default: the config's)")
     parser.add_argument("--optimizer-layout", choices=("per_leaf", "flat"),
                         help="train.optimizer_layout of the JAX run (default: the config's)")
-    parser.add_argument("--encoder-norm", choices=("flax", "fused"),
+    parser.add_argument("--encoder-norm", choices=bl.ENCODER_NORMS,
                         help="model.encoder_norm of the JAX run (default: the config's)")
     parser.add_argument("--no-donate", action="store_true", help="do not donate the train state (lever check)")
     parser.add_argument("--channels-last", action="store_true", help="torch peer in channels_last layout")

@@ -33,7 +33,7 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _benchlib as bl  # noqa: E402,F401  (puts the repository on sys.path)
+import _benchlib as bl  # noqa: E402  (also puts the repository on sys.path)
 
 # Host-side events of the runtime, not ops of the program.
 HOST_EVENTS = ("ThunkExecutor", "Await", "PjitFunction", "Execute", "stop_trace", "start_trace", "Handle",
@@ -129,8 +129,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--what", choices=("encoder", "train", "eval"), default="encoder")
     parser.add_argument("--precision", choices=("float32", "bfloat16"), default="bfloat16")
-    parser.add_argument("--encoder-norm", choices=("flax", "fused"), default="fused")
-    parser.add_argument("--encoder-conv", choices=("auto", "xla", "matmul", "matmul1x1", "matmul_small"),
+    parser.add_argument("--encoder-norm", choices=bl.ENCODER_NORMS, default="fused")
+    parser.add_argument("--encoder-conv", choices=bl.ENCODER_CONVS,
                         default="auto")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--samples", type=int, default=10, help="K of --what eval")
