@@ -21,20 +21,24 @@ from egohmr_jax.config import Config, DataConfig, ModelConfig, TrainConfig
 from egohmr_jax.data import InMemorySource
 from egohmr_jax.smpl.rotations import axis_angle_to_matrix
 
+#: XLA:CPU code generation flags for the tests, each applied unless XLA_FLAGS names it. Most of
+#: the suite's time is XLA compiling small programs, and most of that is generating machine code
+#: whose run-time speed the tests do not need. LLVM's optimisation level 0: a clean-cache run on
+#: 2 cores, 2026-12-17, 857 s -> 558 s. The legacy loop emitters instead of the MLIR fusion
+#: emitters: the tiny train step's code generation 12.0-13.1 s -> 5.6-8.9 s, its whole compile
+#: 18-21 s -> 11-15 s (three alternating runs each). XLA's graph passes (fusion, layout,
+#: simplification) still run, so the tests check the programs a run executes, with plainer code.
+TEST_CPU_CODEGEN_FLAGS = {"--xla_backend_optimization_level": "0",
+                          "--xla_cpu_use_fusion_emitters": "false"}
+
 
 def _with_unoptimised_cpu_codegen(xla_flags: str, jax_platforms: str) -> str:
-    """XLA_FLAGS for a CPU test run: LLVM's optimisation level 0 unless XLA_FLAGS names one.
-
-    Most of the suite's time is XLA compiling small programs; LLVM's optimisation is most of
-    that and buys run-time speed the tests do not need (a clean-cache run on 2 cores, 2026-12-17:
-    857 s -> 558 s, every test passing). XLA's own graph passes (fusion, layout, simplification)
-    still run, so the tests check the programs a run executes, only with plainer machine code.
-    Device runs (JAX_PLATFORMS naming an accelerator) are left alone.
-    """
-    on_cpu = jax_platforms in ("", "cpu")
-    if not on_cpu or "xla_backend_optimization_level" in xla_flags:
+    """XLA_FLAGS for a CPU test run: `TEST_CPU_CODEGEN_FLAGS` added, except the ones XLA_FLAGS
+    already names. Device runs (JAX_PLATFORMS naming an accelerator) are left alone."""
+    if jax_platforms not in ("", "cpu"):
         return xla_flags
-    return " ".join([*xla_flags.split(), "--xla_backend_optimization_level=0"])
+    added = [f"{name}={value}" for name, value in TEST_CPU_CODEGEN_FLAGS.items() if name not in xla_flags]
+    return " ".join([*xla_flags.split(), *added])
 
 
 # XLA reads its flags once, when it starts its first backend (importing starts none).

@@ -243,7 +243,7 @@ def test_spread_ranks_the_error_and_the_certain_tenth(tiny_cfg):
     gt = np.stack([r["gt_joints"] for r in records])
     offset = amplitude[:, None, None] * noise
     samples = np.stack([gt + offset, gt - offset]).astype(np.float32)
-    direct = jax.device_get(ev.frame_errors(jnp.asarray(samples), jnp.asarray(gt)))
+    direct = jax.device_get(jax.jit(ev.frame_errors)(jnp.asarray(samples), jnp.asarray(gt)))
     order = np.argsort(amplitude)
     assert unc["tenths"]["count"] == 2
     assert unc["tenths"]["certain_pa_mpjpe_mm"] == pytest.approx(

@@ -34,7 +34,7 @@ def test_a_copied_run_restores_and_predicts(memory_data, tmp_path, tiny_cfg, tre
 
     image = jnp.zeros((1, cfg.data.image_size, cfg.data.image_size, 3), jnp.float32)
     zoom = jnp.zeros((1, cfg.data.zoom_size, cfg.data.zoom_size, 3), jnp.float32)
-    out = sample_poses(model, variables, image, zoom, jax.random.key(0), 2)
+    out = jax.jit(lambda v: sample_poses(model, v, image, zoom, jax.random.key(0), 2))(variables)
     assert np.all(np.isfinite(np.asarray(out.rotmat)))
     assert runs.read_config(copy, ["train.num_steps=5"]).train.num_steps == 5
 

@@ -403,8 +403,16 @@ def for_sampling(model: EgoHMR, variables: Any) -> tuple[EgoHMR, Any]:
 
 
 def init_variables(model: EgoHMR, key: jax.Array, image_size: int = 384, zoom_size: int = 56, batch: int = 1):
-    """model.init on zero images of the given sizes, with every rng stream derived from key."""
-    keys = dict(zip(("params", "dropout", "noise", "sample"), jax.random.split(key, 4)))
-    image = jnp.zeros((batch, image_size, image_size, 3), jnp.float32)
-    zoom = jnp.zeros((batch, zoom_size, zoom_size, 3), jnp.float32)
-    return model.init(keys, image, zoom, train=False)
+    """model.init on zero images of the given sizes, with every rng stream derived from key.
+
+    Jitted: run eagerly, flax's init dispatches (and XLA compiles) each of its several hundred
+    ops apart, 4x slower than one program for the tiny model (31 vs 7.7 s on 2 cores)."""
+
+    @jax.jit
+    def init(key):
+        keys = dict(zip(("params", "dropout", "noise", "sample"), jax.random.split(key, 4)))
+        image = jnp.zeros((batch, image_size, image_size, 3), jnp.float32)
+        zoom = jnp.zeros((batch, zoom_size, zoom_size, 3), jnp.float32)
+        return model.init(keys, image, zoom, train=False)
+
+    return init(key)

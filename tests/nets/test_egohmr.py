@@ -65,7 +65,7 @@ def _batch():
 @pytest.fixture(scope="module")
 def tiny():
     model = EgoHMR(ModelConfig.tiny(), encoder_cls=StandInEncoder)
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    variables = init_variables(model, _key(0), S, Z, B)
     return (model, variables) + _batch()
 
 
@@ -82,6 +82,25 @@ def test_config_validation():
     with pytest.raises(ValueError, match="reweight"):
         ModelConfig(reweight="none")
     assert ModelConfig().feature_dim == 2048 and ModelConfig.tiny().feature_dim == 256
+
+
+def test_init_variables_is_one_program():
+    # Eagerly, flax's init compiles each of its several hundred ops as a program of its own.
+    compiles = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kwargs.get("fun_name"))
+
+    model = EgoHMR(ModelConfig.tiny(), encoder_cls=StandInEncoder)
+    key = _key(0)
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        variables = init_variables(model, key, S, Z, B)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiles == ["jit(init)"]
+    assert set(variables) == {"params", "batch_stats", "constants"}
 
 
 def test_paper_size_shapes_with_eval_shape():
@@ -251,7 +270,7 @@ def test_blend_lower_body_helper():
 def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
     # The real tiny ResNet (1, 1, 1, 1) x width 8 on 32 px images.
     model = EgoHMR(ModelConfig.tiny())
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    variables = init_variables(model, _key(0), S, Z, B)
     image, zoom, weak_pose, weak_betas = _batch()
     disc = Discriminator()
     disc_vars = jax.jit(disc.init)(_key(9), weak_pose[:, 1:], weak_betas)
@@ -303,7 +322,7 @@ def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
 @pytest.mark.slow
 def test_batchnorm_denoiser_option_trains_through_the_chain():
     model = EgoHMR(ModelConfig.tiny(norm="batch", use_local_branch=False), encoder_cls=StandInEncoder)
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    variables = init_variables(model, _key(0), S, Z, B)
     assert "denoiser_full" in variables["batch_stats"]
     image, _, weak_pose, _ = _batch()
     target = matrix_to_rot6d(weak_pose)
@@ -329,7 +348,7 @@ def test_x0_prediction_turns_the_denoiser_output_into_the_chain_result():
     # float32 round-off amplified by 1 / sqrt(1 - alpha_bar_1) = 100: about 1e-4).
     cfg = ModelConfig.tiny(schedule="linear", beta_end=0.5, variance="posterior", clip_denoised=1.0, prediction="x0")
     model = EgoHMR(cfg, encoder_cls=StandInEncoder)
-    variables = jax.jit(lambda k: init_variables(model, k, S, Z, B))(_key(0))
+    variables = init_variables(model, _key(0), S, Z, B)
     image, zoom, weak_pose, _ = _batch()
     rng = np.random.default_rng(3)
     targets = {}
