@@ -86,6 +86,21 @@ def pytest_xdist_auto_num_workers(config):
     return min(4, len(os.sched_getaffinity(0)))
 
 
+def pytest_configure(config):
+    # `--dist loadscope` queues modules by their number of tests, most first, unless told not
+    # to. That puts the slowest modules, a single end-to-end test each, last, where one worker
+    # runs them alone while the other has finished; the order below is kept instead.
+    if getattr(config.option, "loadscopereorder", False):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    """Modules holding a test marked slow first (in collection order), then the rest, so that
+    the long modules start early and the many short ones fill the end of a parallel run."""
+    slow = {item.nodeid.split("::", 1)[0] for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.nodeid.split("::", 1)[0] not in slow)
+
+
 @pytest.fixture(scope="session")
 def xla_cache_dir():
     return XLA_CACHE_DIR

@@ -63,6 +63,7 @@ def trained_run(tmp_path_factory, persistent_xla_cache, tiny_cfg, memory_source)
     mp.undo()
 
 
+@pytest.mark.slow
 def test_evaluate_is_deterministic_and_writes_reports(trained_run):
     cfg, run = trained_run
     a = ev.evaluate(cfg, run, split="test", num_samples=3, seed=0, progress=False)

@@ -102,6 +102,7 @@ def steps(tiny_cfg, random_batch):
     return start, batch, out
 
 
+@pytest.mark.slow
 def test_bf16_step_keeps_float32_state_and_its_loss_is_close(steps):
     start, _, out = steps
     state, metrics = out["bfloat16"]

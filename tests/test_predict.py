@@ -98,6 +98,7 @@ def _clip(path: Path, count: int, fps: float = 10.0) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_predict_command_writes_every_format_and_names_bad_inputs(tmp_path, capsys):
     run = make_tiny_run(tmp_path / "model")
     clip = _clip(tmp_path / "walk.mp4", 9)

@@ -25,6 +25,7 @@ def _restore(run, cfg):
 
 # The cosine case fixes lr_decay_steps: by default the schedule spans the run's num_steps,
 # which differs between the k-step first half and the 2k-step whole.
+@pytest.mark.slow
 @pytest.mark.parametrize("schedule", [{}, {"lr_schedule": "cosine", "warmup_steps": 1, "lr_decay_steps": 4}],
                          ids=["constant", "cosine"])
 def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, schedule, tiny_cfg,
@@ -51,6 +52,7 @@ def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, schedule
     assert last(tmp_path / "straight") == last(tmp_path / "split")
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_the_other_optimizer_layout_resumes_converted(memory_data, tmp_path,
                                                                         tiny_cfg, trees_equal):
     """A run saved with the flat layout (the only one before train.optimizer_layout) resumes

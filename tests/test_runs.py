@@ -14,6 +14,7 @@ from egohmr_jax.nets.egohmr import sample_poses
 pytestmark = pytest.mark.usefixtures("persistent_xla_cache")
 
 
+@pytest.mark.slow
 def test_a_copied_run_restores_and_predicts(memory_data, tmp_path, tiny_cfg, trees_equal):
     cfg = tiny_cfg(num_steps=1)
     original = tmp_path / "original"

@@ -26,6 +26,7 @@ def _setup(cfg):
     return model, disc, mesh, state, train_mod.make_train_step(cfg, model, disc, mesh=mesh)
 
 
+@pytest.mark.slow
 def test_loss_decreases_on_a_fixed_batch(tiny_cfg, random_batch):
     cfg = tiny_cfg()
     _, _, mesh, state, step = _setup(cfg)
