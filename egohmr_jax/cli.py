@@ -288,11 +288,13 @@ def cmd_reproduce(args) -> int:
 def cmd_convert_weights(args) -> int:
     import jax
 
-    from egohmr_jax.weights import convert_weights
+    from egohmr_jax.weights import convert_weights, converted_layout
 
     variables = convert_weights(args.input, args.output)
     count = sum(getattr(leaf, "size", 0) for leaf in jax.tree.leaves(variables))
-    _say(f"wrote {args.output}: {count:,} numbers ({', '.join(sorted(variables))})")
+    stage_sizes, width = converted_layout(args.output)
+    _say(f"wrote {args.output}: ResNet stage_sizes {list(stage_sizes)}, width {width}; "
+         f"{count:,} numbers ({', '.join(sorted(variables))})")
     return 0
 
 
@@ -532,8 +534,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("convert-weights", formatter_class=_Formatter,
                        help="torchvision ResNet-50 weights -> Flax .npz",
-                       description="Convert a torchvision ResNet-50 state dict (.pth, .safetensors or .npz) "
-                                   "into the .npz of Flax variables the encoders load.")
+                       description="Convert a torchvision ResNet state dict (.pth, .safetensors or .npz; "
+                                   "ResNet-50, or -101 / -152 with model.encoder_stage_sizes to match, "
+                                   "the depth read from the file) into the .npz of Flax variables the "
+                                   "encoders load.")
     p.add_argument("input", metavar="IN", help="torchvision state dict file")
     p.add_argument("output", metavar="OUT", help="output .npz")
     p.set_defaults(func=cmd_convert_weights)

@@ -1,8 +1,9 @@
 """Import torchvision ResNet state dicts into `egohmr_jax.nets.resnet.ResNet` variables.
 
-A torchvision ResNet-50 checkpoint (`.pth`/`.pt`, `.safetensors` or `.npz`, keys such as
-`layer1.0.conv1.weight`) becomes Flax variables `{'params': ..., 'batch_stats': ...}` laid out
-for `ResNet(stage_sizes, width)`:
+A torchvision bottleneck-ResNet checkpoint (ResNet-50, -101 or -152; `.pth`/`.pt`,
+`.safetensors` or `.npz`, keys such as `layer1.0.conv1.weight`) becomes Flax variables
+`{'params': ..., 'batch_stats': ...}` laid out for `ResNet(stage_sizes, width)`, the depth and
+width read from the file (`resnet_layout`) unless given:
 
     conv weight (O, I, kH, kW)   -> params/<module>/kernel (kH, kW, I, O)
     bn weight / bias             -> params/<module>/scale / bias
@@ -121,6 +122,40 @@ def _strip_prefix(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.nda
 # ----------------------------------------------------------------------------- layout
 
 
+def resnet_layout(state_dict: Mapping[str, Any], source: str = "state dict") -> tuple[tuple[int, ...], int]:
+    """(stage_sizes, width) of a torchvision bottleneck ResNet, read from its keys and the stem.
+
+    ResNet-50 gives ((3, 4, 6, 3), 64), ResNet-101 ((3, 4, 23, 3), 64), ResNet-152
+    ((3, 8, 36, 3), 64). Only the block counts and the stem's width are read here; every
+    shape is checked against the network by `convert_state_dict`.
+    """
+    stem = state_dict.get("conv1.weight")
+    if stem is None:
+        raise WeightConversionError(f"{source}: no 'conv1.weight', so it is not a torchvision ResNet state dict")
+    blocks: dict[int, set[int]] = {}
+    for key in state_dict:
+        match = re.fullmatch(r"layer(\d+)\.(\d+)\..+", key)
+        if match:
+            blocks.setdefault(int(match.group(1)), set()).add(int(match.group(2)))
+    stages = sorted(blocks)
+    if not stages or stages != list(range(1, len(stages) + 1)):
+        raise WeightConversionError(
+            f"{source}: its stages are layer{stages} (keys 'layerS.B.*'), expected layer1 to layerN")
+    for stage in stages:
+        if sorted(blocks[stage]) != list(range(len(blocks[stage]))):
+            raise WeightConversionError(
+                f"{source}: layer{stage} has blocks {sorted(blocks[stage])}, not 0 to n-1")
+    return tuple(len(blocks[s]) for s in stages), int(np.shape(stem)[0])
+
+
+def _layout_or_given(state, stage_sizes, width, source):
+    if stage_sizes is not None and width is not None:
+        return tuple(stage_sizes), width
+    found_stages, found_width = resnet_layout(state, source)
+    return (found_stages if stage_sizes is None else tuple(stage_sizes),
+            found_width if width is None else width)
+
+
 def expected_variable_shapes(
     stage_sizes: Sequence[int] = RESNET50_STAGE_SIZES, width: int = RESNET50_WIDTH
 ) -> dict[str, tuple[int, ...]]:
@@ -177,17 +212,19 @@ def _is_ignorable(torch_key: str) -> bool:
 def convert_state_dict(
     state_dict: Mapping[str, Any],
     *,
-    stage_sizes: Sequence[int] = RESNET50_STAGE_SIZES,
-    width: int = RESNET50_WIDTH,
+    stage_sizes: Sequence[int] | None = None,
+    width: int | None = None,
     source: str = "state dict",
 ) -> dict[str, dict]:
     """torchvision ResNet state dict -> {'params': ..., 'batch_stats': ...} (nested, float32 numpy).
 
-    Every expected key must be present with the right shape, and every other key must be
+    stage_sizes / width: the network expected; each one left None is read from the state dict
+    (`resnet_layout`). Every expected key must be present with the right shape, and every other key must be
     ignorable (fc.*, num_batches_tracked); otherwise WeightConversionError lists all missing,
     mis-shaped, non-finite and unexpected keys at once, naming `source`.
     """
     state = {key: np.asarray(value) for key, value in state_dict.items()}
+    stage_sizes, width = _layout_or_given(state, stage_sizes, width, source)
     expected = expected_variable_shapes(stage_sizes, width)
 
     flat: dict[str, np.ndarray] = {}
@@ -243,19 +280,20 @@ def convert_weights(
     in_path: str | os.PathLike,
     out_path: str | os.PathLike,
     *,
-    stage_sizes: Sequence[int] = RESNET50_STAGE_SIZES,
-    width: int = RESNET50_WIDTH,
+    stage_sizes: Sequence[int] | None = None,
+    width: int | None = None,
 ) -> dict[str, dict]:
     """Convert a torchvision ResNet checkpoint file into an `.npz` of Flax variables.
 
     Keys in the output are flat 'params/layer1_0/conv1/kernel' paths plus the network's
-    stage_sizes and width under '__meta__/'. Returns the converted variables. Raises
+    stage_sizes and width under '__meta__/' (each one left None: read from the file, see
+    `resnet_layout`). Returns the converted variables. Raises
     WeightConversionError (mismatched keys), FileNotFoundError or ImportError (a reader's
     package is absent).
     """
-    variables = convert_state_dict(
-        load_state_dict(in_path), stage_sizes=stage_sizes, width=width, source=os.fspath(in_path)
-    )
+    state = load_state_dict(in_path)
+    stage_sizes, width = _layout_or_given(state, stage_sizes, width, os.fspath(in_path))
+    variables = convert_state_dict(state, stage_sizes=stage_sizes, width=width, source=os.fspath(in_path))
     save_converted(variables, out_path, stage_sizes=stage_sizes, width=width)
     return variables
 
@@ -283,6 +321,17 @@ def save_converted(
     os.replace(tmp_path, out_path)
 
 
+def converted_layout(path: str | os.PathLike) -> tuple[tuple[int, ...], int]:
+    """(stage_sizes, width) of the network a `convert_weights` file was made for."""
+    path = os.fspath(path)
+    with np.load(path, allow_pickle=False) as data:
+        if _META_STAGE_SIZES not in data.files or _META_WIDTH not in data.files:
+            raise WeightConversionError(
+                f"{path} is not a converted-weights file (no {_META_STAGE_SIZES} / {_META_WIDTH}); "
+                "make one with `egohmr convert-weights IN OUT`")
+        return tuple(int(s) for s in data[_META_STAGE_SIZES]), int(data[_META_WIDTH])
+
+
 def load_converted(
     path: str | os.PathLike,
     *,
@@ -296,15 +345,9 @@ def load_converted(
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"converted weights not found: {path}")
+    file_stages, file_width = converted_layout(path)
     with np.load(path, allow_pickle=False) as data:
-        arrays = {key: np.asarray(data[key]) for key in data.files}
-    if _META_STAGE_SIZES not in arrays or _META_WIDTH not in arrays:
-        raise WeightConversionError(
-            f"{path} is not a converted-weights file (no {_META_STAGE_SIZES} / {_META_WIDTH}); "
-            "make one with `egohmr convert-weights IN OUT`"
-        )
-    file_stages = tuple(int(s) for s in arrays.pop(_META_STAGE_SIZES))
-    file_width = int(arrays.pop(_META_WIDTH))
+        arrays = {key: np.asarray(data[key]) for key in data.files if key not in (_META_STAGE_SIZES, _META_WIDTH)}
     if stage_sizes is not None and tuple(stage_sizes) != file_stages:
         raise WeightConversionError(
             f"{path} holds a ResNet with stage_sizes {file_stages}, expected {tuple(stage_sizes)}"

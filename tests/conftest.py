@@ -540,6 +540,12 @@ def torchvision_resnet_state_dict(stage_sizes=(3, 4, 6, 3), width=64, seed=0, nu
     return state
 
 
+#: The README recipe's ImageNet stand-in: a ResNet-50 in everything but depth and width (its
+#: train step compiles in about half a ResNet-50's time; the ResNet-50 conversion itself is
+#: checked against torch in tests/test_weights.py).
+RECIPE_ENCODER = dict(stage_sizes=(1, 1, 1, 1), width=16)
+
+
 @pytest.fixture(scope="session")
 def recipe_stand_ins(tmp_path_factory):
     """The README recipe's inputs, built once per session (read-only; copy before editing):
@@ -547,7 +553,8 @@ def recipe_stand_ins(tmp_path_factory):
     -> Path (pare: PARE's image-mode output, pare_video: its video mode).
 
     smpl: an official-layout SMPL_NEUTRAL.pkl of the procedural body; imagenet: a torchvision
-    ResNet-50 state dict as .safetensors (what `egohmr convert-weights` reads without torch);
+    bottleneck-ResNet state dict as .safetensors (what `egohmr convert-weights` reads without
+    torch) of RECIPE_ENCODER's depth and width, which the recipe's size overrides name;
     frames: a folder of renders to predict on, 320 x 256 (the EgoPW calibration's aspect)."""
     from safetensors.numpy import save_file  # the ImageNet stand-in's file format
 
@@ -562,7 +569,7 @@ def recipe_stand_ins(tmp_path_factory):
     smpl_path = write_official_smpl_pickle(root / "SMPL_NEUTRAL.pkl",
                                            smpl.io.model_to_arrays(smpl.load_default()))
     imagenet = root / "resnet50-0676ba61.safetensors"
-    save_file(torchvision_resnet_state_dict(), str(imagenet))
+    save_file(torchvision_resnet_state_dict(**RECIPE_ENCODER), str(imagenet))
     return {"egopw": build_egopw_release(root / "EgoPW", renders),
             "pare": build_pare_image_outputs(root / "pare_output", renders),
             "pare_video": build_pare_video_outputs(root / "pare_video", renders),

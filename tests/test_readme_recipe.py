@@ -3,8 +3,8 @@
 The block is parsed out of README.md; each command runs through `egohmr_jax.cli.main` in a
 scratch folder (so its relative paths, `data/`, `runs/`, `out/`, are used as printed). Only
 the licensed inputs are replaced by the stand-ins of `recipe_stand_ins` (tests/conftest.py),
-and only size overrides are added (tiny denoisers, 64 px frames, 2 steps, 2 samples): the
-ResNet-50 encoders stay, since the ImageNet weights are a ResNet-50 state dict.
+and only size overrides are added (tiny denoisers, bottleneck-ResNet encoders of one block per
+stage as deep as the ImageNet stand-in, 64 px frames, 2 steps, 2 samples).
 """
 
 import json
@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import RECIPE_ENCODER
 
-from egohmr_jax import cli
+from egohmr_jax import cli, weights
 from egohmr_jax.config import DataConfig
 from egohmr_jax.data import make_source
 from egohmr_jax.data import weak_labels as wl
@@ -26,7 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
 
 #: Sizes only: every other setting is the paper's (configs/egopw.yaml).
-TRAIN_SIZES = ("model.pose_proj=16", "model.feature_proj=32", "model.time_embed=16",
+TRAIN_SIZES = (f"model.encoder_stage_sizes={list(RECIPE_ENCODER['stage_sizes'])}",
+               f"model.encoder_width={RECIPE_ENCODER['width']}",
+               "model.pose_proj=16", "model.feature_proj=32", "model.time_embed=16",
                "model.time_hidden=16", "model.time_proj=16", "model.denoiser_width=64",
                "model.num_stages=1", "model.head_hidden=32", "data.image_size=64",
                "data.zoom_size=16", "data.worker_count=0", "train.num_steps=2",
@@ -114,8 +117,8 @@ def test_readme_real_data_recipe_runs_as_written(recipe_stand_ins, echp_vicon_tr
 
     with np.load(tmp_path / "data/egopw_weak.npz") as weak:  # step 1: one label per frame
         assert weak["pose"].shape == (12, 24, 3, 3)
-    with np.load(tmp_path / "data/resnet50.npz") as converted:  # step 2: a Flax ResNet-50
-        assert converted["__meta__/stage_sizes"].tolist() == [3, 4, 6, 3]
+    # Step 2: a Flax ResNet of the state dict's depth (step 3 grafts it into both encoders).
+    assert weights.converted_layout(tmp_path / "data/resnet50.npz") == tuple(RECIPE_ENCODER.values())
     assert (tmp_path / "runs/egopw/config.yaml").is_file()  # step 3
     # Step 4: GlobalEgoMocap's studio-frame poses give no MPJPE; Mo2Cap2's camera-frame ones do.
     assert evaluated["globalegomocap"]["num_frames"] == 4

@@ -23,22 +23,23 @@ def _restore(run, cfg):
         manager.close()
 
 
-# The cosine case fixes lr_decay_steps: by default the schedule spans the run's num_steps,
-# which differs between the k-step first half and the 2k-step whole.
+#: A schedule that moves with the step: the harder case for an exact resume (a constant rate
+#: hides a step count restored wrong). lr_decay_steps is fixed, since by default the schedule
+#: spans the run's num_steps, which differs between the k-step first half and the 2k-step whole.
+SCHEDULE = {"lr_schedule": "cosine", "warmup_steps": 1, "lr_decay_steps": 4}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("schedule", [{}, {"lr_schedule": "cosine", "warmup_steps": 1, "lr_decay_steps": 4}],
-                         ids=["constant", "cosine"])
-def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, schedule, tiny_cfg,
-                                                 trees_equal):
+def test_k_plus_resume_plus_k_equals_2k_straight(memory_data, tmp_path, tiny_cfg, trees_equal):
     k = 2
-    straight = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **schedule),
+    straight = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **SCHEDULE),
                                tmp_path / "straight", progress=False)
-    train_mod.train(tiny_cfg(num_steps=k, async_checkpoint=True, **schedule), tmp_path / "split",
+    train_mod.train(tiny_cfg(num_steps=k, async_checkpoint=True, **SCHEDULE), tmp_path / "split",
                     progress=False)
-    resumed = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **schedule),
+    resumed = train_mod.train(tiny_cfg(num_steps=2 * k, async_checkpoint=True, **SCHEDULE),
                               tmp_path / "split", resume=True, progress=False)
     assert straight["steps"] == resumed["steps"] == 2 * k and resumed["start_step"] == k
-    cfg = tiny_cfg(**schedule)
+    cfg = tiny_cfg(**SCHEDULE)
     a, data_a, step_a = _restore(tmp_path / "straight", cfg)
     b, data_b, step_b = _restore(tmp_path / "split", cfg)
     assert step_a == step_b == 2 * k

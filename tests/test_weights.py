@@ -143,6 +143,27 @@ def test_file_errors(tmp_path, tiny_state):
     assert not list((tmp_path / "sub").glob("*.partial.npz"))
 
 
+def test_depth_and_width_are_read_from_the_state_dict(tmp_path):
+    """ResNet-101 / -152 files convert without naming their depth; a gap in the blocks is named."""
+    from conftest import torchvision_resnet_state_dict
+
+    deeper = torchvision_resnet_state_dict(stage_sizes=(2, 1, 3, 1), width=8, num_classes=10)
+    assert weights.resnet_layout(deeper) == ((2, 1, 3, 1), 8)
+    np.savez(tmp_path / "deeper.npz", **deeper)
+    variables = weights.convert_weights(tmp_path / "deeper.npz", tmp_path / "flax.npz")
+    assert weights.converted_layout(tmp_path / "flax.npz") == ((2, 1, 3, 1), 8)
+    assert sorted(k for k in variables["params"] if k.startswith("layer3_")) == ["layer3_0", "layer3_1", "layer3_2"]
+    # Given sizes still win, and a file that does not match them is refused with its keys named.
+    with pytest.raises(weights.WeightConversionError, match=r"missing keys .*layer3\.3\.conv1\.weight"):
+        weights.convert_weights(tmp_path / "deeper.npz", tmp_path / "x.npz", stage_sizes=(2, 1, 4, 1))
+
+    gap = {k: v for k, v in deeper.items() if not k.startswith("layer3.1.")}
+    with pytest.raises(weights.WeightConversionError, match=r"layer3 has blocks \[0, 2\]"):
+        weights.resnet_layout(gap, "gap.pth")
+    with pytest.raises(weights.WeightConversionError, match="gap.pth: no 'conv1.weight'"):
+        weights.resnet_layout({k: v for k, v in gap.items() if k != "conv1.weight"}, "gap.pth")
+
+
 class _TwoEncoders(nn.Module):
     """Stand-in for a full model that holds two encoders next to other layers."""
 

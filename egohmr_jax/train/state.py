@@ -81,7 +81,8 @@ def disc_inputs(rotmat, betas):
 
 def create_train_state(cfg: Config, model, disc, key, *, mean_betas=None,
                        example_batch: dict | None = None) -> TrainState:
-    """Initialise the generator, discriminator and both optimizers (one jitted call).
+    """Initialise the generator, discriminator and both optimizers (two jitted calls: the
+    networks' variables, then the optimiser states).
 
     Args:
       cfg: the whole Config.
@@ -124,7 +125,27 @@ def load_pretrained_encoders(state: TrainState, path, model_cfg: ModelConfig) ->
 
 
 def _init_fn(cfg: Config, model, disc):
-    gen_opt, disc_opt = optim.optimizers(cfg)
+    variables_fn = _variables_fn(model, disc)
+    optimizer_fn = _optimizer_init_fn(cfg)
+
+    def init(key_data, batch):
+        variables, disc_params = variables_fn(key_data, batch)
+        params = variables["params"]
+        opt_state, disc_opt_state = optimizer_fn(params, disc_params)
+        return TrainState(
+            params=params, batch_stats=variables.get("batch_stats", {}),
+            constants=dict(variables.get("constants", {})),
+            opt_state=opt_state, disc_params=disc_params, disc_opt_state=disc_opt_state,
+            step=jnp.zeros((), jnp.int32), key=key_data,
+            nonfinite_in_a_row=jnp.zeros((), jnp.int32),
+            nonfinite_total=jnp.zeros((), jnp.int32))
+
+    return init
+
+
+def _variables_fn(model, disc):
+    """The networks' variables, one program per (model, disc): it does not depend on the
+    optimisers, so runs that differ only in their training settings share it."""
 
     def init(key_data, batch):
         key = jax.random.wrap_key_data(key_data)
@@ -135,17 +156,15 @@ def _init_fn(cfg: Config, model, disc):
         variables = model.init(
             {"params": k_params, "dropout": k_dropout, "noise": k_noise, "sample": k_sample},
             batch["image"], batch["zoom"], train=False, target_pose6d=target)
-        variables = flax.core.unfreeze(variables)
-        params = variables["params"]
-        disc_params = flax.core.unfreeze(
-            disc.init(k_disc, *disc_inputs(batch["weak_pose"], batch["weak_betas"])))["params"]
-        return TrainState(
-            params=params, batch_stats=variables.get("batch_stats", {}),
-            constants=dict(variables.get("constants", {})),
-            opt_state=gen_opt.init(params), disc_params=disc_params,
-            disc_opt_state=disc_opt.init(disc_params),
-            step=jnp.zeros((), jnp.int32), key=key_data,
-            nonfinite_in_a_row=jnp.zeros((), jnp.int32),
-            nonfinite_total=jnp.zeros((), jnp.int32))
+        disc_params = disc.init(k_disc, *disc_inputs(batch["weak_pose"], batch["weak_betas"]))["params"]
+        return flax.core.unfreeze(variables), flax.core.unfreeze(disc_params)
 
-    return memoize(("init", config_key(cfg), model, disc), lambda: jax.jit(init))
+    return memoize(("init_variables", model, disc), lambda: jax.jit(init))
+
+
+def _optimizer_init_fn(cfg: Config):
+    def init(params, disc_params):
+        gen_opt, disc_opt = optim.optimizers(cfg)
+        return gen_opt.init(params), disc_opt.init(disc_params)
+
+    return memoize(("init_optimizers", *optim.optimizer_key(cfg.train)), lambda: jax.jit(init))

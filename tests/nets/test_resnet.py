@@ -244,17 +244,19 @@ def test_conv_and_norm_impls_compute_the_same_function_and_gradients(tiny, impl,
         reference, other = ResNetTiny(**kw), ResNetTiny(conv_impl=impl, norm_impl=norm, **kw)
         v64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), variables)
         x = jnp.asarray(_images(3, (2, size, size, 3)), jnp.float64)
-        assert jax.tree_util.tree_structure(_init(other, x)) == jax.tree_util.tree_structure(v64)
+        abstract = jax.eval_shape(lambda x: other.init(jax.random.key(0), x, train=False), x)
+        assert jax.tree_util.tree_structure(abstract) == jax.tree_util.tree_structure(v64)
 
         def loss(model, params):
             y, _ = model.apply({**v64, "params": params}, x, train=True, mutable=["batch_stats"])
             return jnp.sum(jnp.sin(y))
 
+        # Jitted: run eagerly, each apply compiles its ops one by one (hundreds of programs).
         for train in (False, True):
             mutable = ["batch_stats"] if train else False
-            want = jax.tree_util.tree_leaves(reference.apply(v64, x, train=train, mutable=mutable))[0]
-            got = jax.tree_util.tree_leaves(other.apply(v64, x, train=train, mutable=mutable))[0]
-            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+            features = jax.jit(lambda model, v: jax.tree_util.tree_leaves(model.apply(v, x, train=train, mutable=mutable))[0],
+                               static_argnums=0)
+            np.testing.assert_allclose(features(other, v64), features(reference, v64), rtol=1e-9, atol=1e-9)
         grad_want = dict(jax.tree_util.tree_leaves_with_path(jax.jit(jax.grad(lambda p: loss(reference, p)))(v64["params"])))
         grad_got = dict(jax.tree_util.tree_leaves_with_path(jax.jit(jax.grad(lambda p: loss(other, p)))(v64["params"])))
         assert grad_got.keys() == grad_want.keys()
