@@ -7,7 +7,7 @@
     egohmr predict RUN_OR_BUNDLE INPUT... --out DIR   SMPL sequences + overlay video for footage
     egohmr export RUN BUNDLE                    a portable model (parameters, config, camera)
     egohmr reproduce {egopw,echp} --data ROOT ...   the paper's Table I / II recipe
-    egohmr convert-weights IN OUT               torchvision ResNet-50 -> Flax .npz
+    egohmr convert-weights IN OUT               torchvision ResNet -> Flax .npz
     egohmr convert-pare INPUT... OUT            PARE output -> weak-label .npz (ego frame)
     egohmr smpl-info PATH                       describe an SMPL model file
     egohmr config [CONFIG]                      print a resolved config (or --list them)
@@ -533,7 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("convert-weights", formatter_class=_Formatter,
-                       help="torchvision ResNet-50 weights -> Flax .npz",
+                       help="torchvision ResNet weights -> Flax .npz",
                        description="Convert a torchvision ResNet state dict (.pth, .safetensors or .npz; "
                                    "ResNet-50, or -101 / -152 with model.encoder_stage_sizes to match, "
                                    "the depth read from the file) into the .npz of Flax variables the "
