@@ -7,7 +7,8 @@ Each variant runs in its own worker process (XLA flags are read once per process
 - ``xnnpack``: the same with XLA_FLAGS=--xla_cpu_use_xnnpack=true;
 - ``matmul1x1`` / ``matmul_small`` / ``matmul``: ``ResNet(conv_impl=...)``: the 1x1
   convolutions (and those onto maps of at most 16 pixels), or every convolution (im2col),
-  computed as plain matmuls; same parameters and function;
+  computed as plain matmuls; same parameters and function; ``matmul_wgrad``: matmul_small
+  with every weight gradient as matmuls (``nets.conv``, float32's default on a CPU);
 - ``bf16``: bfloat16 compute with float32 parameters, lax convolutions; ``bf16_matmul1x1`` /
   ``bf16_matmul``: the same with the 1x1 / every convolution as ``nets.precision.mixed_matmul``
   (bf16 x bf16 -> float32, what ``train.compute_dtype: bfloat16`` runs); compare with ``torch_bf16``;
@@ -36,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _benchlib as bl  # noqa: E402
 
 SECTION = "ResNet-50 encoder"
-JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul_small", "matmul", "bf16", "bf16_matmul1x1", "bf16_matmul")
+JAX_VARIANTS = ("xla", "xnnpack", "matmul1x1", "matmul_small", "matmul_wgrad", "matmul", "bf16", "bf16_matmul1x1", "bf16_matmul")
 TORCH_VARIANTS = ("torch", "torch_cl", "torch_bf16")
 # tiny = synthetic_tiny's full-image encoder; zoom = the paper's lower-body encoder.
 SIZES = {"paper": ((3, 4, 6, 3), 64, 384), "zoom": ((3, 4, 6, 3), 64, 56), "tiny": ((1, 1, 1, 1), 16, 64)}
@@ -52,7 +53,7 @@ def worker_jax(args) -> dict:
     stages, width, size = SIZES[args.size]
     dtype = jnp.bfloat16 if args.variant.startswith("bf16") else jnp.float32
     impl = args.variant.removeprefix("bf16_")
-    conv_impl = impl if impl in ("matmul1x1", "matmul_small", "matmul") else "xla"
+    conv_impl = impl if impl in ("matmul1x1", "matmul_small", "matmul_wgrad", "matmul") else "xla"
     model = ResNet(stage_sizes=stages, width=width, dtype=dtype, conv_impl=conv_impl, norm_impl=args.encoder_norm)
     x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (args.batch, size, size, 3)), jnp.float32)
     variables = jax.jit(lambda x: model.init(jax.random.key(0), x, train=False))(x)
@@ -150,7 +151,8 @@ def report(res: dict, args, peak: dict, load_start: float, load_end: float) -> s
         "",
         "Variants: xla = `conv_impl=\"xla\"` (lax convolutions); xnnpack = the same with",
         "XLA_FLAGS=--xla_cpu_use_xnnpack=true; matmul1x1 / matmul_small / matmul = `ResNet(conv_impl=...)`: the 1x1",
-        "convolutions / those and the ones onto maps of at most 16 pixels / every convolution (im2col) as einsum matmuls; bf16 = bfloat16 compute, float32 params, lax",
+        "convolutions / those and the ones onto maps of at most 16 pixels / every convolution (im2col) as einsum matmuls;",
+        "matmul_wgrad = matmul_small with every weight gradient as matmuls (`nets.conv`); bf16 = bfloat16 compute, float32 params, lax",
         "convolutions; bf16_matmul1x1 / bf16_matmul = bf16 with those convolutions as mixed_matmul;",
         "torch_cl = channels_last; torch_bf16 = autocast bfloat16. JAX BatchNorm: "
         f"`norm_impl=\"{args.encoder_norm}\"` (`model.encoder_norm`).",

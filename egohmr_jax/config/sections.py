@@ -43,7 +43,7 @@ ECHPLayout = Literal["release", "project"]
 ScheduleKind = Literal["paper", "linear", "cosine"]
 VarianceKind = Literal["beta", "posterior", "authors"]
 NormKind = Literal["group", "batch", "none"]
-ConvImpl = Literal["auto", "xla", "matmul", "matmul1x1", "matmul_small"]
+ConvImpl = Literal["auto", "xla", "matmul", "matmul1x1", "matmul_small", "matmul_wgrad"]
 NormImpl = Literal["flax", "fused"]
 ComputeDtype = Literal["float32", "bfloat16", "float16", "float64"]
 TrainComputeDtype = Literal["float32", "bfloat16"]
@@ -81,8 +81,9 @@ class ModelConfig(_Section):
     float32 or equal to ``train.compute_dtype``, see nets.egohmr.resolve_compute_dtype); ``encoder_conv`` how
     convolutions are computed (see nets.resnet.ResNet.conv_impl: the same function and
     parameters; "matmul1x1" trains ResNet-50 1.5x faster than "xla" on CPU; "auto", the
-    default, is "matmul" for bfloat16 on CPU, "matmul_small" for float32 on CPU and
-    "matmul1x1" elsewhere, docs/benchmarks.md);
+    default, is "matmul" for bfloat16 on CPU, "matmul_wgrad" (XLA's convolutions with the weight
+    gradients as matmuls, nets.conv) for float32 on CPU and "matmul1x1" elsewhere,
+    docs/benchmarks.md);
     ``encoder_norm`` how BatchNorm and the ReLU and residual sum after it are differentiated
     (see nets.resnet.ResNet.norm_impl: "fused", the default, one hand-written VJP; "flax",
     ``nn.BatchNorm`` under autodiff; the same variables and float32 forward).

@@ -27,7 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from . import batch_norm
+from . import batch_norm, conv
 from .precision import is_mixed, mixed_matmul
 
 # torchvision's BatchNorm2d defaults, written in Flax's convention (momentum is the weight of
@@ -39,7 +39,7 @@ BN_EPSILON = 1e-5
 EXPANSION = 4
 
 
-CONV_IMPLS = ("auto", "xla", "matmul", "matmul1x1", "matmul_small")
+CONV_IMPLS = ("auto", "xla", "matmul", "matmul1x1", "matmul_small", "matmul_wgrad")
 # "matmul_small" computes a k x k convolution as a matmul when its output map has at most this
 # many pixels: XLA:CPU runs a float32 convolution onto a 2x2 map outside its YNNPACK kernels,
 # 27x slower than the im2col matmul (docs/benchmarks.md), and im2col on such a map costs next
@@ -53,9 +53,10 @@ def resolve_conv_impl(impl: str, dtype: Any, platform: str | None = None) -> str
 
     "auto" is "matmul" for bfloat16 compute on CPU (XLA:CPU runs a bf16 convolution on its
     float32 path, while the im2col matmul reaches the AMX kernels: the paper-size bf16 train
-    step 1.23-1.32x faster than with "matmul1x1", docs/benchmarks.md), "matmul_small" for
-    float32 on CPU (where "matmul" on the large maps is no faster and costs memory) and
-    "matmul1x1" on accelerators, whose convolutions need no im2col. ``platform`` defaults to
+    step 1.23-1.32x faster than with "matmul1x1", docs/benchmarks.md), "matmul_wgrad" for
+    float32 on CPU (XLA's forward and input gradient are fast there, its weight gradients are
+    not: the paper-size step 1.6x faster than with "matmul_small") and "matmul1x1" on
+    accelerators, whose convolutions need no im2col. ``platform`` defaults to
     ``jax.default_backend()``.
     """
     if impl not in CONV_IMPLS:
@@ -65,7 +66,7 @@ def resolve_conv_impl(impl: str, dtype: Any, platform: str | None = None) -> str
     platform = platform or jax.default_backend()
     if platform != "cpu":
         return "matmul1x1"
-    return "matmul" if is_mixed(dtype) else "matmul_small"
+    return "matmul" if is_mixed(dtype) else "matmul_wgrad"
 
 
 def conv_as_matmul(impl: str, kernel: int, out_pixels: int) -> bool:
@@ -75,7 +76,7 @@ def conv_as_matmul(impl: str, kernel: int, out_pixels: int) -> bool:
         return True
     if impl == "xla":
         return False
-    return kernel == 1 or (impl == "matmul_small" and out_pixels <= SMALL_MAP_PIXELS)
+    return kernel == 1 or (impl in ("matmul_small", "matmul_wgrad") and out_pixels <= SMALL_MAP_PIXELS)
 
 
 _HE_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
@@ -98,6 +99,7 @@ class MatmulConv(nn.Module):
     stride: int = 1
     dtype: Any = jnp.float32
     param_dtype: Any = jnp.float32
+    weight_gradient_matmul: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
@@ -121,7 +123,27 @@ class MatmulConv(nn.Module):
             # bf16 x bf16 -> float32 accumulation, the activation stored in bf16 (as autocast).
             return mixed_matmul(patches, kernel.reshape(-1, self.features), self.dtype, self.dtype)
         weights = kernel.reshape(-1, self.features).astype(self.dtype)
+        if self.weight_gradient_matmul:
+            return conv.pointwise(patches, weights)
         return jnp.einsum("bhwc,co->bhwo", patches, weights)
+
+
+class MatmulGradConv(nn.Module):
+    """A bias-free k x k convolution by :func:`nets.conv.conv`: XLA's convolution forward and
+    input gradient, the weight gradient as matmuls. Same parameter and padding as
+    :class:`MatmulConv` and the ``nn.Conv`` of :func:`_conv`."""
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    dtype: Any = jnp.float32
+    param_dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        k = self.kernel_size
+        kernel = self.param("kernel", _HE_FAN_OUT, (k, k, x.shape[-1], self.features), self.param_dtype)
+        return conv.conv(x.astype(self.dtype), kernel.astype(self.dtype), self.stride)
 
 
 def _conv(
@@ -130,7 +152,10 @@ def _conv(
     pad = kernel // 2
     out_pixels = ((x.shape[-3] + 2 * pad - kernel) // stride + 1) * ((x.shape[-2] + 2 * pad - kernel) // stride + 1)
     if conv_as_matmul(impl, kernel, out_pixels):
-        return MatmulConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype, name=name)(x)
+        return MatmulConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype,
+                          weight_gradient_matmul=impl == "matmul_wgrad", name=name)(x)
+    if impl == "matmul_wgrad":
+        return MatmulGradConv(features, kernel, stride, dtype=dtype, param_dtype=param_dtype, name=name)(x)
     return nn.Conv(
         features,
         (kernel, kernel),
@@ -223,7 +248,8 @@ class ResNet(nn.Module):
       param_dtype: dtype of params and batch_stats (float32; float64 needs jax x64 mode).
       conv_impl: "xla" (lax convolutions), "matmul1x1" (1x1 convolutions as matmuls),
         "matmul_small" (those and every convolution onto a map of at most SMALL_MAP_PIXELS
-        pixels), "matmul" (every convolution as a matmul over its patches, see
+        pixels), "matmul_wgrad" (matmul_small with every weight gradient as matmuls, see
+        :mod:`nets.conv`), "matmul" (every convolution as a matmul over its patches, see
         :class:`MatmulConv`) or "auto" (one of those by precision and platform, see
         :func:`resolve_conv_impl`).
         Same parameters and the same function up to float rounding; only speed and memory

@@ -233,7 +233,9 @@ def test_width_and_depth_knobs_set_the_feature_size():
 # matmul_small's convolutions are matmul's MatmulConv or lax ones, so one odd size checks its
 # wiring (at 29 px: lax 3x3 convolutions onto 15x15 and 8x8 maps, matmuls onto 4x4 and smaller).
 @pytest.mark.parametrize(
-    "impl,size,norm", [("matmul", 32, "flax"), ("matmul", 29, "flax"), ("matmul_small", 29, "flax"), ("xla", 29, "fused")]
+    "impl,size,norm",
+    [("matmul", 32, "flax"), ("matmul", 29, "flax"), ("matmul_small", 29, "flax"), ("matmul_wgrad", 29, "fused"),
+     ("xla", 29, "fused")],
 )
 def test_conv_and_norm_impls_compute_the_same_function_and_gradients(tiny, impl, size, norm):
     # float64, because train-mode BatchNorm over a batch of two amplifies float32 rounding
@@ -276,24 +278,26 @@ def test_unknown_norm_impl_is_rejected():
         _init(ResNetTiny(norm_impl="group"), _images(0))
 
 
-def test_auto_conv_impl_is_matmul_for_bfloat16_on_cpu_matmul_small_for_float32_and_matmul1x1_elsewhere():
+def test_auto_conv_impl_is_matmul_for_bfloat16_on_cpu_matmul_wgrad_for_float32_and_matmul1x1_elsewhere():
     assert resolve_conv_impl("auto", jnp.bfloat16, "cpu") == "matmul"
-    assert resolve_conv_impl("auto", jnp.float32, "cpu") == "matmul_small"
+    assert resolve_conv_impl("auto", jnp.float32, "cpu") == "matmul_wgrad"
     assert resolve_conv_impl("auto", jnp.bfloat16, "gpu") == "matmul1x1"
     assert resolve_conv_impl("auto", jnp.float32, "tpu") == "matmul1x1"
-    for impl in ("xla", "matmul", "matmul1x1", "matmul_small"):
+    for impl in ("xla", "matmul", "matmul1x1", "matmul_small", "matmul_wgrad"):
         assert resolve_conv_impl(impl, jnp.bfloat16, "cpu") == impl
     with pytest.raises(ValueError, match="conv_impl 'im2col'"):
         resolve_conv_impl("im2col", jnp.float32, "cpu")
 
 
+@pytest.mark.parametrize("impl", ["matmul_small", "matmul_wgrad"])
 @pytest.mark.parametrize("size,lax_convs", [(32, 2), (64, 3)])
-def test_matmul_small_computes_only_the_convolutions_onto_small_maps_as_matmuls(size, lax_convs):
+def test_matmul_small_computes_only_the_convolutions_onto_small_maps_as_matmuls(impl, size, lax_convs):
     # ResNetTiny's 3x3 / 7x7 convolutions at 32 px map onto 16, 8, 4, 2 and 1 pixels a side; at
-    # 64 px onto 32, 16, 8, 4 and 2. Those onto more than SMALL_MAP_PIXELS stay lax convolutions.
+    # 64 px onto 32, 16, 8, 4 and 2. Those onto more than SMALL_MAP_PIXELS stay lax convolutions
+    # (matmul_wgrad's differ in their gradients only).
     assert SMALL_MAP_PIXELS == 16
     x = jnp.zeros((1, size, size, 3))
-    model = ResNetTiny(conv_impl="matmul_small")
+    model = ResNetTiny(conv_impl=impl)
     variables = jax.eval_shape(lambda: model.init(jax.random.key(0), x, train=False))
     jaxpr = str(jax.make_jaxpr(lambda v: model.apply(v, x, train=False))(variables))
     assert jaxpr.count("conv_general_dilated[") == lax_convs
@@ -305,7 +309,7 @@ def test_matmul_small_computes_only_the_convolutions_onto_small_maps_as_matmuls(
 @pytest.mark.parametrize("dtype,lax_convs", [(jnp.bfloat16, False), (jnp.float32, True)])
 def test_auto_conv_impl_builds_the_resolved_network(dtype, lax_convs):
     # "matmul" leaves no lax convolution in the program (the stem's 7x7 included);
-    # "matmul_small" keeps them for the 3x3 and 7x7 convolutions onto large maps. The default
+    # "matmul_wgrad" keeps them for the 3x3 and 7x7 convolutions onto large maps. The default
     # backend here is the CPU.
     assert jax.default_backend() == "cpu"
     x = jnp.asarray(_images(0))
