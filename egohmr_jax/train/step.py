@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 
 import jax
-import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -57,10 +56,9 @@ def make_mesh(num_devices: int | None = None) -> Mesh:
 
 
 def _all_finite(tree) -> jax.Array:
-    leaves = jax.tree.leaves(tree)
-    if not leaves:
-        return jnp.bool_(True)
-    return jnp.all(jnp.isfinite(jax.flatten_util.ravel_pytree(tree)[0]))
+    # Leaf by leaf: raveling first would copy every gradient into one vector (430 MB a step at
+    # the paper size) only to reduce it.
+    return jnp.all(jnp.stack([jnp.bool_(True)] + [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
 
 
 def _select(pred, new, old):
