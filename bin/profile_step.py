@@ -11,6 +11,7 @@ docs/benchmarks.md ("Mixed precision") that quote a profile come from this scrip
     python bin/profile_step.py --what encoder --precision bfloat16        # ResNet-50 at 384 px
     python bin/profile_step.py --what train --precision bfloat16          # the paper train step
     python bin/profile_step.py --what encoder --encoder-norm flax --top 40
+    python bin/profile_step.py --what train --precision float32 --kind dot --kind wrapped_add
     python bin/profile_step.py --what eval --precision float32 --samples 10   # evaluation
 
 ``encoder``: ResNet-50 train step alone (batch statistics, mean square of the features,
@@ -136,6 +137,8 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=10, help="K of --what eval")
     parser.add_argument("--steps", type=int, default=2, help="traced steps (after one warm-up)")
     parser.add_argument("--top", type=int, default=25, help="slowest fusions to list")
+    parser.add_argument("--kind", action="append", default=[],
+                        help="list only the slowest fusions of this kind (e.g. wrapped_add; repeatable)")
     args = parser.parse_args(argv)
 
     from egohmr_jax.hugepages import restart_with_hugepages
@@ -179,8 +182,9 @@ def main(argv=None) -> int:
     print("\nby fusion kind (ms per step, count, share):")
     for kind, (ms, count) in sorted(kinds.items(), key=lambda item: -item[1][0])[: args.top]:
         print(f"  {ms:8.1f} {count:5d} {100 * ms / total:5.1f} %  {kind}")
-    print(f"\nslowest {args.top} fusions:")
-    for name, ms in sorted(per_event.items(), key=lambda item: -item[1])[: args.top]:
+    listed = {n: ms for n, ms in per_event.items() if not args.kind or re.sub(r"\.\d+$", "", n) in args.kind}
+    print(f"\nslowest {args.top} fusions" + (f" of kind {', '.join(args.kind)}:" if args.kind else ":"))
+    for name, ms in sorted(listed.items(), key=lambda item: -item[1])[: args.top]:
         shape, op_name = table.get(name, ("", ""))
         print(f"  {ms:7.1f}  {name:32s} {shape[:34]:34s} {op_name.split('/', 1)[-1][-70:]}")
     return 0
