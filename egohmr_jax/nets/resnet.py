@@ -27,7 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from . import batch_norm, conv
+from . import batch_norm, conv, pool
 from .precision import is_mixed, mixed_matmul
 
 # torchvision's BatchNorm2d defaults, written in Flax's convention (momentum is the weight of
@@ -249,7 +249,7 @@ class ResNet(nn.Module):
       conv_impl: "xla" (lax convolutions), "matmul1x1" (1x1 convolutions as matmuls),
         "matmul_small" (those and every convolution onto a map of at most SMALL_MAP_PIXELS
         pixels), "matmul_wgrad" (matmul_small with every weight gradient as matmuls, see
-        :mod:`nets.conv`), "matmul" (every convolution as a matmul over its patches, see
+        :mod:`nets.conv`, and the stem's max-pool by :mod:`nets.pool`), "matmul" (every convolution as a matmul over its patches, see
         :class:`MatmulConv`) or "auto" (one of those by precision and platform, see
         :func:`resolve_conv_impl`).
         Same parameters and the same function up to float rounding; only speed and memory
@@ -294,7 +294,10 @@ class ResNet(nn.Module):
         x = _conv(x, self.width, 7, 2, "conv1", self.dtype, self.param_dtype, conv_impl)
         x = _normalise(x, train, "bn1", self.dtype, self.param_dtype, self.norm_impl, relu=True)
         # Padding with -inf (Flax's max_pool default) matches torch's implicit padding.
-        x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+        if conv_impl == "matmul_wgrad":
+            x = pool.max_pool(x, 3, 2)  # the same function and gradient, faster on XLA:CPU
+        else:
+            x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
 
         for stage, num_blocks in enumerate(self.stage_sizes):
             for block in range(num_blocks):
