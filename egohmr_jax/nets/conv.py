@@ -28,10 +28,14 @@ def _forward(x, kernel, stride, pad):
     return lax.conv_general_dilated(x, kernel, (stride, stride), [(pad, pad)] * 2, dimension_numbers=_DIMENSIONS)
 
 
-def _views(x, k, stride, pad, out_shape):
-    """The k * k shifted, strided views of padded ``x`` that meet output pixels, (kh, kw) order."""
-    x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-    height, width = out_shape
+def strided_views(x, k: int, stride: int, fill=0.0) -> list:
+    """The k * k views of NHWC ``x``, padded by k // 2 with ``fill``, that a k x k window with
+    ``stride`` meets at each output pixel, in (kh, kw) order: view (i, j) holds the input under
+    window offset (i, j) of every output (the im2col columns, one view per kernel tap)."""
+    pad = k // 2
+    x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=fill)
+    height = (x.shape[1] - k) // stride + 1
+    width = (x.shape[2] - k) // stride + 1
     return [
         x[:, i : i + stride * (height - 1) + 1 : stride, j : j + stride * (width - 1) + 1 : stride, :]
         for i in range(k)
@@ -50,8 +54,9 @@ def _contract_rows(a, b):
     return lax.dot_general(b, a, (((0,), (0,)), ((), ())), preferred_element_type=acc).T
 
 
-def weight_gradient(x, g, k, stride, pad):
-    """d(sum(conv(x, W) * g)) / dW for a k x k convolution, shape (k, k, C_in, C_out).
+def weight_gradient(x, g, k: int, stride: int):
+    """d(sum(conv(x, W, stride) * g)) / dW for a k x k convolution (padding k // 2), shape
+    (k, k, C_in, C_out).
 
     ``x`` and ``g`` are materialised first (an optimisation barrier): XLA then transposes a
     stored array (about 20 ms for a layer1 activation) instead of fusing the elementwise work
@@ -61,7 +66,7 @@ def weight_gradient(x, g, k, stride, pad):
     x, g = lax.optimization_barrier((x, g))
     if k == 1:
         return _contract_rows(x[:, ::stride, ::stride, :], g).reshape(1, 1, c_in, c_out)
-    views = _views(x, k, stride, pad, g.shape[1:3])
+    views = strided_views(x, k, stride)
     if c_in < CONCAT_BELOW_CHANNELS:
         grad = _contract_rows(jnp.concatenate(views, axis=-1), g)
     else:
@@ -81,7 +86,7 @@ def _conv_fwd(x, kernel, stride, pad):
 def _conv_bwd(stride, pad, residuals, g):
     x, kernel = residuals
     (dx,) = jax.linear_transpose(lambda x_: _forward(x_, kernel, stride, pad), x)(g)
-    dw = weight_gradient(x, g, kernel.shape[0], stride, pad)
+    dw = weight_gradient(x, g, kernel.shape[0], stride)
     return dx, dw.astype(kernel.dtype)
 
 

@@ -17,24 +17,12 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-
-def _views(x, k, stride):
-    """The k * k strided views of ``x`` padded by k // 2 with -inf, and the padded shape."""
-    pad = k // 2
-    xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=-jnp.inf)
-    height = (xp.shape[1] - k) // stride + 1
-    width = (xp.shape[2] - k) // stride + 1
-    views = [
-        xp[:, i : i + stride * (height - 1) + 1 : stride, j : j + stride * (width - 1) + 1 : stride, :]
-        for i in range(k)
-        for j in range(k)
-    ]
-    return views, xp.shape
+from .conv import strided_views
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(1, 2))
 def _max_pool(x, k, stride):
-    views, _ = _views(x, k, stride)
+    views = strided_views(x, k, stride, fill=-jnp.inf)
     out = views[0]
     for v in views[1:]:
         out = jnp.maximum(out, v)
@@ -48,8 +36,9 @@ def _max_pool_fwd(x, k, stride):
 
 def _max_pool_bwd(k, stride, residuals, g):
     x, out = residuals
-    views, padded_shape = _views(x, k, stride)
+    views = strided_views(x, k, stride, fill=-jnp.inf)
     pad = k // 2
+    padded_shape = (x.shape[0], x.shape[1] + 2 * pad, x.shape[2] + 2 * pad, x.shape[3])
     free = jnp.ones(out.shape, bool)
     grad = jnp.zeros(padded_shape, g.dtype)
     zero = jnp.zeros((), g.dtype)

@@ -109,16 +109,8 @@ class MatmulConv(nn.Module):
         if k == 1:
             patches = x[:, ::s, ::s, :]
         else:
-            pad = k // 2
-            x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-            height = (x.shape[1] - k) // s + 1
-            width = (x.shape[2] - k) // s + 1
-            views = [
-                x[:, i : i + s * (height - 1) + 1 : s, j : j + s * (width - 1) + 1 : s, :]
-                for i in range(k)
-                for j in range(k)
-            ]
-            patches = jnp.concatenate(views, axis=-1)  # (kh, kw, C_in) order, as the kernel
+            # (kh, kw, C_in) order, as the kernel
+            patches = jnp.concatenate(conv.strided_views(x, k, s), axis=-1)
         if is_mixed(self.dtype):
             # bf16 x bf16 -> float32 accumulation, the activation stored in bf16 (as autocast).
             return mixed_matmul(patches, kernel.reshape(-1, self.features), self.dtype, self.dtype)
