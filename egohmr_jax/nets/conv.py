@@ -2,13 +2,13 @@
 
 XLA:CPU (jax 0.10.2) runs a lax convolution's forward and input gradient in its YNNPACK
 kernels, but its weight gradient on a generic path: on the Zen 3 CPU of 2026-12-22 the
-ResNet-50 stem's at 7 GFLOP/s and a layer1 3x3's at 12, against 38-51 for the same sums as
-matmuls and 80-120 for PyTorch's oneDNN (docs/benchmarks.md, "Weight gradients"). So
+ResNet-50 stem's at 7 GFLOP/s and a layer1 3x3's at 10-12, against 35-51 for the same sums as
+matmuls and 83-123 for PyTorch's oneDNN (docs/benchmarks.md, "Where the remaining time goes"). So
 :func:`conv` keeps XLA's convolution for the forward and the input gradient and writes the
 weight gradient ``dW[i, j] = sum_p x_ij[p]^T g[p]`` as products over the k * k shifted views
 ``x_ij`` of the padded input: one product per view when the input has many channels (no
 k * k-sized patch buffer), one product over the concatenated views when it has few (the
-stem's 3: per-view products that thin run at a third of the speed).
+stem's 3: per-view products that thin run at half the speed).
 """
 
 from __future__ import annotations
