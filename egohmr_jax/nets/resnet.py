@@ -55,7 +55,7 @@ def resolve_conv_impl(impl: str, dtype: Any, platform: str | None = None) -> str
     float32 path, while the im2col matmul reaches the AMX kernels: the paper-size bf16 train
     step 1.23-1.32x faster than with "matmul1x1", docs/benchmarks.md), "matmul_wgrad" for
     float32 on CPU (XLA's forward and input gradient are fast there, its weight gradients are
-    not: the paper-size step 1.6x faster than with "matmul_small") and "matmul1x1" on
+    not: the paper-size step 11.3 -> 7.0 s against "matmul_small" in a profile) and "matmul1x1" on
     accelerators, whose convolutions need no im2col. ``platform`` defaults to
     ``jax.default_backend()``.
     """
@@ -91,7 +91,9 @@ class MatmulConv(nn.Module):
     reaches it; a 1x1 convolution is a matmul already, a k x k one becomes one on its k*k
     shifted views (im2col), which costs k*k times the activation memory. With a bfloat16
     ``dtype`` the matmul is :func:`nets.precision.mixed_matmul` (float32 accumulation, float32
-    weight gradient), the only bf16 form XLA:CPU runs on its AMX kernels.
+    weight gradient), the only bf16 form XLA:CPU runs on its AMX kernels. With
+    ``weight_gradient_matmul`` a float32 product takes its weight gradient from
+    :func:`nets.conv.pointwise` ("matmul_wgrad").
     """
 
     features: int
