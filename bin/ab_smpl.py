@@ -56,6 +56,7 @@ for batch in batches:
         walls.append((time.perf_counter() - wall) / n / batch)
         cpus.append((time.process_time() - cpu) / n / batch)
     out[batch] = [float(np.median(walls)), float(np.median(cpus))]
+print("MODULE " + smpl.__file__, flush=True)
 print("RESULT " + json.dumps(out), flush=True)
 """
 
@@ -75,9 +76,15 @@ def export_revision(rev: str, dest: Path) -> Path:
 
 def measure(tree: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    # cwd=tree: `python -c` puts the working directory first on sys.path, so run from the
+    # repository root both sides would import this tree.
     proc = subprocess.run([sys.executable, "-c", WORKER, json.dumps(BATCHES), json.dumps(CALLS)],
-                          env=env, stdout=subprocess.PIPE, text=True, check=True)
-    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
+                          env=env, cwd=tree, stdout=subprocess.PIPE, text=True, check=True)
+    lines = proc.stdout.splitlines()
+    imported = Path([x for x in lines if x.startswith("MODULE ")][-1][len("MODULE "):])
+    if not imported.is_relative_to(tree):
+        raise SystemExit(f"ab_smpl: the worker for {tree} imported {imported} instead")
+    line = [x for x in lines if x.startswith("RESULT ")][-1]
     return {int(k): v for k, v in json.loads(line[len("RESULT "):]).items()}
 
 
@@ -94,12 +101,13 @@ def main(argv=None) -> int:
                 runs[side].append(measure(tree))
             print(f"round {i + 1}/{args.rounds} done", file=sys.stderr, flush=True)
     print(f"SMPL forward, this tree against {args.against}: median over {args.rounds} processes per side, us per body")
-    print("| batch | base wall | this wall | speed-up (wall) | base CPU | this CPU | speed-up (CPU) |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| batch | base wall | this wall | speed-up (wall) | per round (wall) | base CPU | this CPU | speed-up (CPU) |")
+    print("|---:|---:|---:|---:|---|---:|---:|---:|")
     for batch in BATCHES:
         base_wall, base_cpu = (float(np.median([r[batch][k] for r in runs["base"]])) for k in (0, 1))
         this_wall, this_cpu = (float(np.median([r[batch][k] for r in runs["this"]])) for k in (0, 1))
-        print(f"| {batch} | {1e6 * base_wall:.1f} | {1e6 * this_wall:.1f} | {base_wall / this_wall:.2f}x |"
+        rounds = " ".join(f"{b[batch][0] / t[batch][0]:.2f}" for b, t in zip(runs["base"], runs["this"]))
+        print(f"| {batch} | {1e6 * base_wall:.1f} | {1e6 * this_wall:.1f} | {base_wall / this_wall:.2f}x | {rounds} |"
               f" {1e6 * base_cpu:.1f} | {1e6 * this_cpu:.1f} | {base_cpu / this_cpu:.2f}x |")
     return 0
 

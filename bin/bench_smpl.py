@@ -164,7 +164,7 @@ def _worker_ours(path: Path, repeat_scale: float) -> dict:
     fns = {"full": (full, model), "full_official": (full, official), "joints": (joints_only, model)}
     out = {name: {} for name in (*fns, "blend_jax")}
     # The pose blend alone, as the one product our forward runs (vector-matrix at batch 1).
-    pose_rows = jnp.asarray(model.blend_directions[model.num_betas:])  # (P, 3V)
+    pose_rows = jnp.asarray(model.blend_directions[model.num_betas:-1])  # (P, 3V)
     blend = jax.jit(lambda d, f: f @ d)
     for batch in BATCHES:
         betas, mats = _inputs(batch)

@@ -8,43 +8,36 @@ Linear blend skinning (Loper et al. 2015), in metres:
 4. forward kinematics on ``[R_j | J_j - J_parent(j)]``, one batched step per tree level
 5. ``v = sum_j W_vj A_j [v_posed; 1]`` with ``A_j = [R_j^world | t_j^world - R_j^world J_j]``
 
-Performance notes (measured by ``bin/bench_smpl.py``; per-variant A/B numbers in
+Performance notes (measured by ``bin/bench_smpl.py`` and ``bin/ab_smpl.py``; figures in
 docs/benchmarks.md, "## SMPL"):
 
-* Shape and pose blends are ONE product, ``[betas | pose feature] (N, S + P) @
-  model.blend_directions (S + P, 3V)``, with the directions stored (coordinate, vertex)-major
-  (``SMPLModel.blend_directions``, built by ``model_from_arrays``). XLA streams the 17 MB of
-  directions in storage order at every batch size (a vector-matrix product at batch 1), one
-  product replaces two, and the result arrives as x, y and z planes with the vertex axis
-  contiguous, which is what skinning reads. A model built by hand without
-  ``blend_directions`` takes the official-layout path (two products, (V, 3) interleaved).
-  The bench times both in one worker (column "ours, official layout"); on 2026-12-16 the
-  official layout was 1.08-1.19x slower at batch 64, 0.99-1.04x at 1024 and 0.93-1.18x at
-  batch 1 over two bench runs (1.2-1.6x slower in a separate in-process A/B under heavier
-  load): a gain at batch 64, within the machine's noise elsewhere.
+* Template, shape and pose blends are ONE product, ``[betas | pose feature | 1] (N, S + P + 1)
+  @ model.blend_directions (S + P + 1, 3V)``, with the directions stored (coordinate,
+  vertex)-major (``SMPLModel.blend_directions``, built by ``model_from_arrays``). XLA streams
+  the 17 MB of directions in storage order at every batch size (a vector-matrix product at
+  batch 1), and the result arrives as the posed rest vertices in x, y and z planes with the
+  vertex axis contiguous, which is what skinning reads. A model built by hand without
+  ``blend_directions`` takes the official-layout path (separate products, (V, 3) interleaved).
 * FK runs by depth level: 8 batched steps for SMPL instead of 23 sequential ones.
-* The per-vertex 4x4 transforms (B, V, 4, 4) are never built: skinning computes the
-  (B, 12, V) blend ``A^T W^T`` (3x4 per vertex, laid out so the vertex axis is contiguous)
-  and applies it elementwise in one fused loop. Gathering only the non-zero weights of
-  each vertex (SMPL binds a vertex to at most 4 joints: 0.7 instead of 4 MFLOP per body) was
-  measured no faster than this dense product on CPU (in-process A/B at batches 1-64, also
-  gathering rows of a (J, 12 N) table), so the weights are used dense, and models with any
-  number of influences per vertex are exact.
-* Two more layouts were tried on 2026-12-16 with ``bin/ab_smpl.py`` (fresh processes for
-  the two versions, alternating; in-process A/Bs misled by up to 25 % that evening): the
-  skinning product on a joint-major (J, V) copy of the weights, 1.3-1.7x faster for that
-  product alone at batch 1, and a vertex-major forward with the batch as the minor axis
-  (``directions (3V, S + P) @ coefficients^T``, a pose blend 1.3x faster alone at batch 64).
-  The whole forward moved by 0.90-1.07x at batches 1-1024 (three runs, 3-5 processes a
-  side), inside the machine's drift, so neither is used.
-* On CPU, batches above ``BATCH_CHUNK`` bodies run as a loop over chunks, keeping the
-  per-body temporaries in cache; other platforms run the batch in one piece.
+* Skinning never builds per-vertex matrices: ``T = sum_j w_j A_j`` and ``T [v; 1]`` are one
+  elementwise expression over the (joint-major) weights ``SMPLModel.weights_by_joint``, which
+  XLA:CPU compiles to a single loop vectorised along the vertex axis that reads each weight
+  once and writes only the vertices. Against the previous (N, 12, V) blend product plus an
+  apply loop (run in chunks of 64 bodies), the whole forward measured 1.15-1.30x faster at
+  batches 1, 8, 64 and 1024 (in-process A/B, 15 alternating blocks, 2026-12-22, AMD EPYC).
+  Two details matter on CPU: the template is added inside the blend product (its row last, so
+  float32 accumulation adds it once, to the small offsets: 9e-8 m error against 1.6e-6 m when
+  first), because added afterwards XLA fuses that add into the skinning loop and makes it 2x
+  slower; and the batch runs in one piece (a chunk loop measured 1.25-1.5x slower at batch
+  1024 and 4096: its output update fuses with the loop). Gathering only the non-zero weights of
+  each vertex (SMPL binds a vertex to at most 4 joints: 0.7 instead of 4 MFLOP per body)
+  measured 1.6x slower at batch 1 and 8x slower at 64 (XLA:CPU gathers element by element),
+  so the weights are used dense, and models with any number of influences per vertex are exact.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -57,15 +50,9 @@ __all__ = [
     "rest_joints",
     "shaped_vertices",
     "ROTATION_FORMATS",
-    "BATCH_CHUNK",
     "FK_JUMP_MAX_BATCH",
 ]
 
-#: Larger batches run on CPU as a loop over chunks of this many bodies. The skinning blend of a
-#: chunk takes 330 KB per body: at 128 bodies (42 MB) the temporaries outgrow what the
-#: allocator recycles and arrive as fresh, page-faulting memory on every call; at batch 1024,
-#: 64 measured 9-15% faster than 128 and 32 no better than 128 (in-process A/B, float32).
-BATCH_CHUNK = 64
 FK_JUMP_MAX_BATCH = 8
 #: Accepted values of the ``rotation`` argument of :func:`forward`.
 ROTATION_FORMATS = ("matrix", "axis_angle", "rot6d")
@@ -200,24 +187,20 @@ def _kinematics_by_level(parents, levels, rots, rest_joints):
     return world_rot, world_pos
 
 
-def _skin(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
-    """Linear blend skinning without per-vertex 4x4 matrices.
-
-    Args:
-      world_rot (N, J, 3, 3), world_pos (N, J, 3), rest_joints (N, J, 3), v_posed (N, V, 3).
-    Returns:
-      (N, V, 3).
-    """
-    n, num_joints = world_rot.shape[0], world_rot.shape[1]
-    # A_j = [R | t - R J_rest]: maps rest-pose points to posed points for joint j.
+def _joint_transforms_3x4(world_rot, world_pos, rest_joints):
+    """(N, J, 3, 4) ``A_j = [R | t - R J_rest]``: maps rest-pose points to posed points for joint j."""
     offset = world_pos - _matmul3(world_rot, rest_joints[..., None])[..., 0]
-    a12 = jnp.concatenate([world_rot, offset[..., None]], axis=-1).reshape(n, num_joints, 12)
-    x, y, z = v_posed[..., 0:1], v_posed[..., 1:2], v_posed[..., 2:3]
-    weights = _cast(model.weights, dtype)
-    t = jnp.einsum("njk,vj->nkv", a12, weights).reshape(n, 3, 4, -1)
-    xs, ys, zs = (jnp.swapaxes(c, -1, -2) for c in (x, y, z))  # (N, 1, V)
-    out = t[:, :, 0] * xs + t[:, :, 1] * ys + t[:, :, 2] * zs + t[:, :, 3]
-    return jnp.swapaxes(out, -1, -2)
+    return jnp.concatenate([world_rot, offset[..., None]], axis=-1)
+
+
+def _skin(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
+    """Linear blend skinning of interleaved rest-pose vertices v_posed (N, V, 3) with the
+    official (V, J) weights, without per-vertex 4x4 matrices; returns planar (N, 3, V)."""
+    n, num_joints = world_rot.shape[0], world_rot.shape[1]
+    a12 = _joint_transforms_3x4(world_rot, world_pos, rest_joints).reshape(n, num_joints, 12)
+    t = jnp.einsum("njk,vj->nkv", a12, _cast(model.weights, dtype)).reshape(n, 3, 4, -1)
+    xs, ys, zs = (jnp.swapaxes(v_posed[..., c : c + 1], -1, -2) for c in range(3))  # (N, 1, V)
+    return t[:, :, 0] * xs + t[:, :, 1] * ys + t[:, :, 2] * zs + t[:, :, 3]
 
 
 def forward(
@@ -247,38 +230,14 @@ def forward(
       :class:`SMPLOutput` with leading dims the broadcast of the inputs' leading dims.
       Computed in the promoted dtype of the inputs and the model.
     """
-    batch_shape, n, dtype, betas, rots, transl = _prepare(model, betas, body_pose, global_orient, transl, rotation)
+    batch_shape, _, dtype, betas, rots, transl = _prepare(model, betas, body_pose, global_orient, transl, rotation)
     num_vertices, num_joints = model.num_vertices, model.num_joints
-    if n > BATCH_CHUNK:
-        # Chunks keep a CPU's caches warm; an accelerator gets the whole batch at once.
-        vertices, joints, transforms = jax.lax.platform_dependent(
-            model, betas, rots, transl,
-            cpu=lambda m, b, r, t: _forward_chunked(m, dtype, b, r, t),
-            default=lambda m, b, r, t: _forward_flat(m, dtype, b, r, t),
-        )
-    else:
-        vertices, joints, transforms = _forward_flat(model, dtype, betas, rots, transl)
+    vertices, joints, transforms = _forward_flat(model, dtype, betas, rots, transl)
     return SMPLOutput(
-        vertices=vertices.reshape(batch_shape + (num_vertices, 3)),
+        vertices=jnp.swapaxes(vertices, -1, -2).reshape(batch_shape + (num_vertices, 3)),
         joints=joints.reshape(batch_shape + (num_joints, 3)),
         joint_transforms=transforms.reshape(batch_shape + (num_joints, 4, 4)),
     )
-
-
-def _forward_chunked(model, dtype, betas, rots, transl):
-    n = betas.shape[0]
-    chunks = -(-n // BATCH_CHUNK)
-    pad = chunks * BATCH_CHUNK - n
-
-    def split(x):
-        if pad:
-            # Padded rows repeat the first body and are dropped afterwards.
-            x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])], axis=0)
-        return x.reshape((chunks, BATCH_CHUNK) + x.shape[1:])
-
-    args = (split(betas), split(rots), None if transl is None else split(transl))
-    out = jax.lax.map(lambda a: _forward_flat(model, dtype, *a), args)
-    return tuple(x.reshape((chunks * BATCH_CHUNK,) + x.shape[2:])[:n] for x in out)
 
 
 def _forward_flat(model: SMPLModel, dtype, betas, rots, transl):
@@ -294,9 +253,10 @@ def _forward_flat_stacked(model: SMPLModel, dtype, betas, rots, transl):
     num_vertices = model.num_vertices
     if num < model.num_betas:  # missing shape components are zero
         betas = jnp.concatenate([betas, jnp.zeros((n, model.num_betas - num), betas.dtype)], axis=1)
-    coefficients = jnp.concatenate([betas, rot.pose_feature(rots[:, 1:])], axis=1)  # (N, S + P)
-    offsets = coefficients @ _cast(model.blend_directions, dtype)  # (N, 3V): x plane, y plane, z plane
-    v_posed = _cast(model.v_template, dtype).T + offsets.reshape(n, 3, num_vertices)  # (N, 3, V)
+    # The template's coefficient is 1: added inside the product rather than after it, it stays
+    # out of the skinning loop, into which XLA would fuse that add (2x slower on CPU).
+    coefficients = jnp.concatenate([betas, rot.pose_feature(rots[:, 1:]), jnp.ones((n, 1), dtype)], axis=1)
+    v_posed = (coefficients @ _cast(model.blend_directions, dtype)).reshape(n, 3, num_vertices)
 
     rest = _rest_joints_flat(model, betas[:, :num], dtype)
     world_rot, world_pos = _kinematics(model.parents, model.levels, rots, rest)
@@ -305,23 +265,27 @@ def _forward_flat_stacked(model: SMPLModel, dtype, betas, rots, transl):
 
 
 def _translated(vertices, world_rot, world_pos, transl):
-    """(vertices, joints, transforms) of a flat batch, moved by transl (N, 3) | None."""
+    """(vertices, joints, transforms) of a flat batch, planar vertices (N, 3, V) moved by
+    transl (N, 3) | None."""
     joints = world_pos
     if transl is not None:
-        vertices = vertices + transl[:, None, :]
+        vertices = vertices + transl[:, :, None]
         joints = joints + transl[:, None, :]
     return vertices, joints, _homogeneous(world_rot, joints)
 
 
 def _skin_planar(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
-    """:func:`_skin` on planar rest-pose vertices v_posed (N, 3, V); returns (N, V, 3)."""
-    n, num_joints = world_rot.shape[0], world_rot.shape[1]
-    offset = world_pos - _matmul3(world_rot, rest_joints[..., None])[..., 0]
-    a12 = jnp.concatenate([world_rot, offset[..., None]], axis=-1).reshape(n, num_joints, 12)
-    t = jnp.einsum("njk,vj->nkv", a12, _cast(model.weights, dtype)).reshape(n, 3, 4, -1)
-    x, y, z = v_posed[:, 0:1], v_posed[:, 1:2], v_posed[:, 2:3]  # (N, 1, V)
-    out = t[:, :, 0] * x + t[:, :, 1] * y + t[:, :, 2] * z + t[:, :, 3]
-    return jnp.swapaxes(out, -1, -2)
+    """Linear blend skinning of planar rest-pose vertices v_posed (N, 3, V); returns (N, 3, V).
+
+    ``T = sum_j w_j A_j`` and ``T [v; 1]`` as one elementwise loop over the vertices: XLA fuses
+    it, vectorised along the vertex axis, and the (N, 12, V) blend is never stored.
+    """
+    num_joints = world_rot.shape[1]
+    a = _joint_transforms_3x4(world_rot, world_pos, rest_joints)[..., None]  # (N, J, 3, 4, 1)
+    weights = model.weights_by_joint if model.weights_by_joint is not None else model.weights.T
+    weights = _cast(weights, dtype)  # (J, V)
+    t = [sum(weights[j] * a[:, j, :, k] for j in range(num_joints)) for k in range(4)]  # 4 x (N, 3, V)
+    return t[0] * v_posed[:, None, 0] + t[1] * v_posed[:, None, 1] + t[2] * v_posed[:, None, 2] + t[3]
 
 
 def _forward_flat_official(model: SMPLModel, dtype, betas, rots, transl):

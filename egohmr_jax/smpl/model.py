@@ -51,13 +51,20 @@ class SMPLModel:
       J_shapedirs: (J, 3, S) ``J_regressor`` applied to ``shapedirs`` (precomputed).
       toe_vertices: (2, T) int32 left/right toe vertex sets, or None when unknown.
       parents: static tuple, parent of each joint (-1 for the root).
-      blend_directions: (S + P, 3 V) ``shapedirs`` and ``posedirs`` stacked (the S shape rows,
-        then the P pose rows) with columns ordered (coordinate, vertex): the layout the forward
-        pass multiplies in one product (``smpl.lbs``; precomputed by :func:`model_from_arrays`,
-        17 MB more for SMPL in float32). None in a hand-built model: the forward pass then
-        uses ``shapedirs`` and ``posedirs`` directly. A copy with other ``shapedirs`` or
-        ``posedirs`` (``dataclasses.replace``) must set it anew (``stack_blend_directions``)
-        or to None.
+      blend_directions: (S + P + 1, 3 V) ``shapedirs``, ``posedirs`` and ``v_template`` stacked
+        (the S shape rows, the P pose rows, then the template row) with columns ordered
+        (coordinate, vertex): the layout the forward pass multiplies in one product, whose
+        result is the posed rest vertices as x, y and z planes (``smpl.lbs``; precomputed by
+        :func:`model_from_arrays`, 17 MB more for SMPL in float32). The template comes last so
+        that float32 accumulation adds it to the small blend offsets once, at the end. None in a
+        hand-built model: the forward pass then uses ``v_template``, ``shapedirs`` and
+        ``posedirs`` directly.
+      weights_by_joint: (J, V) ``weights`` transposed, the layout the forward pass skins with
+        when it uses ``blend_directions`` (precomputed by :func:`model_from_arrays`; None in a
+        hand-built model).
+      A copy with other ``v_template``, ``shapedirs``, ``posedirs`` or ``weights``
+      (``dataclasses.replace``) must set these two anew (:func:`stack_blend_directions`,
+      ``weights.T``) or to None.
     """
 
     v_template: Any
@@ -71,6 +78,7 @@ class SMPLModel:
     toe_vertices: Any
     parents: tuple = SMPL_PARENTS
     blend_directions: Any = None
+    weights_by_joint: Any = None
 
     @property
     def num_vertices(self) -> int:
@@ -106,6 +114,7 @@ class SMPLModel:
             J_template=cast(self.J_template),
             J_shapedirs=cast(self.J_shapedirs),
             blend_directions=cast(self.blend_directions),
+            weights_by_joint=cast(self.weights_by_joint),
         )
 
 
@@ -128,10 +137,11 @@ class SMPLOutput(NamedTuple):
     joint_transforms: Any
 
 
-def stack_blend_directions(shapedirs: np.ndarray, posedirs: np.ndarray) -> np.ndarray:
-    """``SMPLModel.blend_directions`` from the official (V, 3, S) and (V, 3, P) layouts:
-    (S + P, 3 V), row k holding direction k for every x coordinate, then every y, then every z."""
-    stacked = np.concatenate([np.asarray(shapedirs), np.asarray(posedirs)], axis=-1)  # (V, 3, S + P)
+def stack_blend_directions(shapedirs: np.ndarray, posedirs: np.ndarray, v_template: np.ndarray) -> np.ndarray:
+    """``SMPLModel.blend_directions`` from the official (V, 3, S), (V, 3, P) and (V, 3) layouts:
+    (S + P + 1, 3 V), row k holding direction k (the last row the template) for every x
+    coordinate, then every y, then every z."""
+    stacked = np.concatenate([np.asarray(shapedirs), np.asarray(posedirs), np.asarray(v_template)[..., None]], axis=-1)
     return np.ascontiguousarray(np.transpose(stacked, (2, 1, 0)).reshape(stacked.shape[-1], -1))
 
 
@@ -306,7 +316,8 @@ def model_from_arrays(
     j_shapedirs = np.einsum("jv,vcs->jcs", reg64, shapedirs.astype(np.float64))
 
     return SMPLModel(
-        blend_directions=jnp.asarray(stack_blend_directions(shapedirs, posedirs)),
+        blend_directions=jnp.asarray(stack_blend_directions(shapedirs, posedirs, v_template)),
+        weights_by_joint=jnp.asarray(np.ascontiguousarray(weights.T)),
         v_template=jnp.asarray(v_template),
         shapedirs=jnp.asarray(shapedirs),
         posedirs=jnp.asarray(posedirs),

@@ -33,25 +33,29 @@ def _inputs(batch, num_betas=10, seed=1):
     return betas, pose[:, 1:], pose[:, 0], transl
 
 
-def test_blend_directions_hold_shapedirs_then_posedirs_coordinate_major():
+def test_blend_directions_hold_shapedirs_posedirs_then_the_template_coordinate_major():
     arrays = _arrays(4)
     model = model_from_arrays(arrays, num_betas=6)
     stacked = np.asarray(model.blend_directions)
     num_vertices = arrays["v_template"].shape[0]
-    assert stacked.shape == (6 + 207, 3 * num_vertices) and stacked.dtype == np.float32
+    assert stacked.shape == (6 + 207 + 1, 3 * num_vertices) and stacked.dtype == np.float32
     rng = np.random.default_rng(0)
     for _ in range(20):
         v, c = int(rng.integers(num_vertices)), int(rng.integers(3))
         s, p = int(rng.integers(6)), int(rng.integers(207))
         assert stacked[s, c * num_vertices + v] == np.float32(arrays["shapedirs"][v, c, s])
         assert stacked[6 + p, c * num_vertices + v] == np.float32(arrays["posedirs"][v, c, p])
-    np.testing.assert_array_equal(stack_blend_directions(np.asarray(model.shapedirs), np.asarray(model.posedirs)), stacked)
+        assert stacked[-1, c * num_vertices + v] == np.float32(arrays["v_template"][v, c])
+    official = [np.asarray(a) for a in (model.shapedirs, model.posedirs, model.v_template)]
+    np.testing.assert_array_equal(stack_blend_directions(*official), stacked)
+    np.testing.assert_array_equal(np.asarray(model.weights_by_joint), np.asarray(model.weights).T)
 
 
 def test_astype_casts_the_blend_directions():
     model = model_from_arrays(_arrays(4))
     with jax.enable_x64(True):
         assert model.astype(np.float64).blend_directions.dtype == np.float64
+        assert model.astype(np.float64).weights_by_joint.dtype == np.float64
     assert _official(model).astype(np.float32).blend_directions is None
 
 
@@ -64,11 +68,13 @@ def test_stacked_and_official_layouts_agree(max_influences, batch, num_betas):
         assert (arrays["weights"] > 0).sum(axis=1).min() == 24
     model = model_from_arrays(arrays)
     args = _inputs(batch, num_betas)
-    stacked = forward(model, *args, rotation="axis_angle")
     official = forward(_official(model), *args, rotation="axis_angle")
-    for a, b in zip(stacked, official):
-        assert a.shape == b.shape and a.dtype == b.dtype
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-6, rtol=0)
+    # Without weights_by_joint the stacked layout skins with the official weights, transposed.
+    for variant in (model, dataclasses.replace(model, weights_by_joint=None)):
+        stacked = forward(variant, *args, rotation="axis_angle")
+        for a, b in zip(stacked, official):
+            assert a.shape == b.shape and a.dtype == b.dtype
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-6, rtol=0)
 
 
 def test_stacked_layout_gradients_equal_official_ones():
@@ -94,7 +100,7 @@ def test_both_layouts_match_smplx_on_an_smpl_sized_model(tmp_path, max_influence
         pickle.dump(arrays, fh, protocol=2)
     reference = smplx.SMPL(model_path=str(path), num_betas=10)
     model = smpl.load(path)
-    for batch in (1, 70):  # 70 > BATCH_CHUNK: the chunked loop on CPU
+    for batch in (1, 70):  # a vector-matrix and a matrix blend product
         betas, body, root, transl = _inputs(batch, seed=batch)
         with torch.no_grad():
             ref = reference(betas=torch.from_numpy(betas), body_pose=torch.from_numpy(body.reshape(batch, -1).copy()),

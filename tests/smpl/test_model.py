@@ -127,28 +127,6 @@ def test_small_and_large_batch_code_paths_match_naive_lbs(batch):
         np.testing.assert_allclose(np.asarray(joints_only[i]), joints, atol=1e-10)
 
 
-def test_chunked_large_batch_equals_unchunked(model, monkeypatch):
-    rng = np.random.default_rng(3)
-    body, root, _ = _random_pose(rng, (5,))
-    betas = rng.normal(size=(5, 10)).astype(np.float32)
-    transl = rng.normal(size=(5, 3)).astype(np.float32)
-    whole = jax.jit(lambda *a: smpl.forward(model, *a))(betas, body, root, transl)
-    monkeypatch.setattr(lbs, "BATCH_CHUNK", 2)  # 5 bodies: 3 chunks, 1 padded row
-    chunked = jax.jit(lambda *a: smpl.forward(model, *a))(betas, body, root, transl)
-    for a, b in zip(whole, chunked):
-        assert a.shape == b.shape
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
-
-
-@pytest.mark.parametrize("platform, loops", [("cpu", True), ("cuda", False), ("tpu", False)])
-def test_only_cpu_lowers_a_large_batch_as_a_chunk_loop(model, monkeypatch, platform, loops):
-    monkeypatch.setattr(lbs, "BATCH_CHUNK", 2)
-    body, root, _ = _random_pose(np.random.default_rng(3), (5,))
-    betas = np.zeros((5, 10), np.float32)
-    exported = jax.export.export(jax.jit(smpl.forward), platforms=[platform])(model, betas, body, root)
-    assert ("stablehlo.while" in exported.mlir_module()) == loops
-
-
 def test_global_orient_rotates_rigidly_about_the_root(model):
     rng = np.random.default_rng(4)
     body, _, _ = _random_pose(rng)
