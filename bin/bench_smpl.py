@@ -326,8 +326,9 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
     lines += [
         "",
         "Ours, official layout: the same forward on the same model without `SMPLModel.blend_directions`"
-        " (shape and pose blends as two products on the official (V, 3, .) arrays, the previous default),"
-        " timed in the same worker: the gain of the stacked, coordinate-major directions.",
+        " (shape and pose blends as two products on the official (V, 3, .) arrays and the skinning as an"
+        " (N, 12, V) blend product, the path of a hand-built model), timed in the same worker: the gain of"
+        " the stacked, coordinate-major directions and the fused skinning loop.",
         "",
         "The machine's limits, measured in the same run (main process, after the workers):",
         "",
@@ -366,9 +367,9 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
     lines += [
         f"| faster than body-models JAX at every batch | {worst_bm:.1f}x at the closest batch | {_verdict(worst_bm > 1)} |",
         "",
-        "Where the time goes (same run): the FLOP bound assumes every product at the matmul peak, but the",
-        "forward's products are thin (the pose blend has K = 217, the skinning blend K = 24) and the rest is",
-        "elementwise work bound by memory traffic (the (N, 12, V) blended transforms are 330 KB per body).",
+        "Where the time goes (same run): the FLOP bound assumes every FLOP at the matmul peak; the pose",
+        "blend is a product with K = 217, the skinning (4 MFLOP per body) one elementwise loop over the",
+        "24 joints' weights, and the planar result is transposed to (N, V, 3) once.",
     ]
     for batch in (64, 1024):
         r = results[batch]
@@ -377,6 +378,8 @@ def _table(results: dict, parity: dict, limits: dict) -> str:
             f"At batch {batch} the pose-blend product alone runs at {blend_gflops:.0f} GFLOP/s"
             f" ({100 * blend_gflops / peak:.0f}% of the peak) and takes {100 * r['blend_jax'] / r['full']:.0f}% of ours full;"
             f" everything else costs {1e6 * (r['full'] - r['blend_jax']) / batch:.0f} us per body."
+            f" {SMPLX_RATIO_TARGET:.0f}x smplx would be {SMPLX_RATIO_TARGET * batch / r['smplx']:,.0f} bodies/s,"
+            f" {100 * SMPLX_RATIO_TARGET * batch / r['smplx'] / flop_bound:.0f}% of the dense FLOP bound."
         )
     lines += [
         "",

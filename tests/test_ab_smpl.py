@@ -40,11 +40,14 @@ def test_unknown_revision_is_named(tmp_path):
 
 @pytest.mark.slow
 def test_short_run_prints_both_sides(monkeypatch, capsys):
+    # Run from the repository root, as here, a worker that imported this tree for the revision
+    # would stop the run (ab_smpl checks each worker's package path).
     monkeypatch.setattr(ab, "BATCHES", (1,))
     monkeypatch.setattr(ab, "CALLS", {1: 2})
     assert ab.main(["--rounds", "1"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 1 |")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
-    base_wall, this_wall, base_cpu, this_cpu = (float(cells[i]) for i in (1, 2, 4, 5))
+    base_wall, this_wall, base_cpu, this_cpu = (float(cells[i]) for i in (1, 2, 5, 6))
     assert min(base_wall, this_wall, base_cpu, this_cpu) > 0
+    assert float(cells[4]) == pytest.approx(base_wall / this_wall, rel=0.01, abs=0.006)  # the one round's ratio

@@ -21,10 +21,11 @@ docs/benchmarks.md, "## SMPL"):
 * FK runs by depth level: 8 batched steps for SMPL instead of 23 sequential ones.
 * Skinning never builds per-vertex matrices: ``T = sum_j w_j A_j`` and ``T [v; 1]`` are one
   elementwise expression over the (joint-major) weights ``SMPLModel.weights_by_joint``, which
-  XLA:CPU compiles to a single loop vectorised along the vertex axis that reads each weight
-  once and writes only the vertices. Against the previous (N, 12, V) blend product plus an
-  apply loop (run in chunks of 64 bodies), the whole forward measured 1.15-1.30x faster at
-  batches 1, 8, 64 and 1024 (in-process A/B, 15 alternating blocks, 2026-12-22, AMD EPYC).
+  XLA:CPU compiles to a single loop vectorised along the vertex axis that reads the weights
+  and the rest-pose planes and writes only the vertices. Against the previous (N, 12, V) blend product plus an
+  apply loop (run in chunks of 64 bodies), the whole forward measured 1.09-1.21x faster at
+  batches 1, 8, 64 and 1024 in ``bin/ab_smpl.py`` (4 processes a side) and 1.15-1.30x in one
+  process (15 alternating blocks; 2026-12-22, AMD EPYC Zen 3).
   Two details matter on CPU: the template is added inside the blend product (its row last, so
   float32 accumulation adds it once, to the small offsets: 9e-8 m error against 1.6e-6 m when
   first), because added afterwards XLA fuses that add into the skinning loop and makes it 2x
