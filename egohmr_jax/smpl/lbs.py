@@ -34,13 +34,19 @@ docs/benchmarks.md, "## SMPL"):
   each vertex (SMPL binds a vertex to at most 4 joints: 0.7 instead of 4 MFLOP per body)
   measured 1.6x slower at batch 1 and 8x slower at 64 (XLA:CPU gathers element by element),
   so the weights are used dense, and models with any number of influences per vertex are exact.
+  Differentiated, the skinning is the stored (N, 3, 4, V) blend product plus an apply (its own
+  derivative rule, ``_blend_and_apply``): through the fused loop, a squared-error gradient of
+  the vertices ran 2-2.4x slower than before; this way it runs at 0.95-0.97x of the previous
+  forward's gradient at batch 8 and 64.
 * The joints-only path (:func:`forward_joints`) touches no vertex data at all.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from . import rotations as rot
 from .model import SMPLModel, SMPLOutput
@@ -276,17 +282,49 @@ def _translated(vertices, world_rot, world_pos, transl):
 
 
 def _skin_planar(model: SMPLModel, dtype, world_rot, world_pos, rest_joints, v_posed):
-    """Linear blend skinning of planar rest-pose vertices v_posed (N, 3, V); returns (N, 3, V).
-
-    ``T = sum_j w_j A_j`` and ``T [v; 1]`` as one elementwise loop over the vertices: XLA fuses
-    it, vectorised along the vertex axis, and the (N, 12, V) blend is never stored.
-    """
-    num_joints = world_rot.shape[1]
-    a = _joint_transforms_3x4(world_rot, world_pos, rest_joints)[..., None]  # (N, J, 3, 4, 1)
+    """Linear blend skinning of planar rest-pose vertices v_posed (N, 3, V); returns (N, 3, V)."""
+    a = _joint_transforms_3x4(world_rot, world_pos, rest_joints)
     weights = model.weights_by_joint if model.weights_by_joint is not None else model.weights.T
-    weights = _cast(weights, dtype)  # (J, V)
-    t = [sum(weights[j] * a[:, j, :, k] for j in range(num_joints)) for k in range(4)]  # 4 x (N, 3, V)
+    return _blend_and_apply(a, _cast(weights, dtype), v_posed)
+
+
+@jax.custom_jvp
+def _blend_and_apply(a, weights, v_posed):
+    """``T = sum_j w_j A_j`` and ``T [v; 1]`` for a (N, J, 3, 4), weights (J, V) and v_posed
+    (N, 3, V), as one elementwise expression: XLA fuses it into one loop, vectorised along the
+    vertex axis, and the (N, 3, 4, V) blend is never stored."""
+    a = a[..., None]  # (N, J, 3, 4, 1): broadcasts along the vertices
+    t = [sum(weights[j] * a[:, j, :, k] for j in range(a.shape[1])) for k in range(4)]  # 4 x (N, 3, V)
     return t[0] * v_posed[:, None, 0] + t[1] * v_posed[:, None, 1] + t[2] * v_posed[:, None, 2] + t[3]
+
+
+def _blend_and_apply_jvp(primals, tangents):
+    # Differentiated, the blend is a stored product (N, 3, 4, V), as before the fused loop: the
+    # loop's own derivative has 96 broadcasts per vertex, and its gradients ran 2-2.4x slower.
+    a, weights, v_posed = primals
+    d_a, d_weights, d_v = (None if isinstance(t, SymbolicZero) else t for t in tangents)
+    blend = jnp.einsum("njck,jv->nckv", a, weights)  # (N, 3, 4, V)
+    homogeneous = jnp.concatenate([v_posed, jnp.ones_like(v_posed[:, :1])], axis=1)  # (N, 4, V)
+    # The primal from the stored blend as well: XLA would copy the 96-term loop into each
+    # consumer of the vertices' cotangent (4x over (N, 3, 4, V) in a squared-error gradient).
+    out = jnp.sum(blend * homogeneous[:, None], axis=2)
+    # Zero tangents stay symbolic and their terms are left out: with the zeros built, XLA:CPU
+    # (jax 0.10.2) compiled jit(jacfwd) of this rule to read uninitialised memory.
+    terms = []
+    d_blend = [jnp.einsum("njck,jv->nckv", x, w) for x, w in ((d_a, weights), (a, d_weights)) if x is not None and w is not None]
+    if d_blend:
+        # One product and sum over k: sliced along k, its transpose adds four pads of
+        # (N, 3, 4, V), slowly on XLA:CPU (135 ms of a 190 ms gradient at batch 64).
+        terms.append(jnp.sum(sum(d_blend) * homogeneous[:, None], axis=2))
+    if d_v is not None:
+        # Sliced: as one product and sum, its transpose (a sum over the 3 coordinates) fuses
+        # into the transposed blend-directions product and is recomputed for every tile of it
+        # (5x slower); the pads of the slices store it first.
+        terms.append(sum(blend[:, :, k] * d_v[:, None, k] for k in range(3)))
+    return out, sum(terms) if terms else SymbolicZero.from_primal_value(out)
+
+
+_blend_and_apply.defjvp(_blend_and_apply_jvp, symbolic_zeros=True)
 
 
 def _forward_flat_official(model: SMPLModel, dtype, betas, rots, transl):

@@ -89,6 +89,30 @@ def test_stacked_layout_gradients_equal_official_ones():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
 
 
+def test_stacked_layout_forward_mode_and_weight_gradients_equal_official_ones():
+    # The stacked layout's skinning has its own derivative rule (smpl.lbs._blend_and_apply):
+    # forward mode, and the gradient with respect to the model's weights, must agree too.
+    model = model_from_arrays(_arrays(4))
+    betas, body, root, transl = _inputs(2)
+
+    def vertices(m, b):
+        return smpl.forward(m, b, body, root, transl, rotation="axis_angle").vertices
+
+    jac = jax.jit(jax.jacfwd(vertices, argnums=1))
+    np.testing.assert_allclose(np.asarray(jac(model, betas)), np.asarray(jac(_official(model), betas)), rtol=1e-4, atol=1e-5)
+
+    target = np.asarray(vertices(model, betas)) + 0.01
+
+    def loss(m, field, w):
+        return ((vertices(dataclasses.replace(m, **{field: w}), betas) - target) ** 2).sum()
+
+    grad = jax.jit(jax.grad(loss, argnums=2), static_argnums=1)
+    stacked = grad(model, "weights_by_joint", model.weights_by_joint)
+    official = grad(_official(model), "weights", model.weights)
+    np.testing.assert_allclose(np.asarray(stacked), np.asarray(official).T, rtol=1e-4, atol=1e-6)
+    assert np.abs(np.asarray(official)).max() > 1e-3  # the weights do move the loss
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("max_influences", [4, None], ids=["4_influences", "24_influences"])
 def test_both_layouts_match_smplx_on_an_smpl_sized_model(tmp_path, max_influences):
