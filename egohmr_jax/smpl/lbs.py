@@ -223,7 +223,7 @@ def forward(
 
     Pure; jittable, vmappable and differentiable with respect to every input. Pass the
     model to ``jax.jit`` as an argument (``jax.jit(smpl.forward)(model, ...)``) rather than
-    closing over it, so that its 20 MB of arrays are not folded into the compiled program.
+    closing over it, so that its 38 MB of arrays are not folded into the compiled program.
 
     Args:
       model: an :class:`SMPLModel`.
