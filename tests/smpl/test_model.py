@@ -127,6 +127,17 @@ def test_small_and_large_batch_code_paths_match_naive_lbs(batch):
         np.testing.assert_allclose(np.asarray(joints_only[i]), joints, atol=1e-10)
 
 
+@pytest.mark.parametrize("platform", ["cpu", "cuda", "tpu"])
+def test_forward_lowers_for_every_platform_as_one_program_without_loops(model, platform):
+    # The batch runs in one piece everywhere (no chunk loop), and its gradient lowers too.
+    body, root, _ = _random_pose(np.random.default_rng(3), (70,))
+    betas = np.zeros((70, 10), np.float32)
+    exported = jax.export.export(jax.jit(smpl.forward), platforms=[platform])(model, betas, body, root)
+    assert "stablehlo.while" not in exported.mlir_module()
+    loss = lambda b: (smpl.forward(model, b, body, root).vertices ** 2).sum()  # noqa: E731
+    jax.export.export(jax.jit(jax.grad(loss)), platforms=[platform])(betas)
+
+
 def test_global_orient_rotates_rigidly_about_the_root(model):
     rng = np.random.default_rng(4)
     body, _, _ = _random_pose(rng)
