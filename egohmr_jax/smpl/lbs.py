@@ -311,7 +311,11 @@ def _blend_and_apply_jvp(primals, tangents):
     # Zero tangents stay symbolic and their terms are left out: with the zeros built, XLA:CPU
     # (jax 0.10.2) compiled jit(jacfwd) of this rule to read uninitialised memory.
     terms = []
-    d_blend = [jnp.einsum("njck,jv->nckv", x, w) for x, w in ((d_a, weights), (a, d_weights)) if x is not None and w is not None]
+    d_blend = []
+    if d_a is not None:
+        d_blend.append(jnp.einsum("njck,jv->nckv", d_a, weights))
+    if d_weights is not None:
+        d_blend.append(jnp.einsum("njck,jv->nckv", a, d_weights))
     if d_blend:
         # One product and sum over k: sliced along k, its transpose adds four pads of
         # (N, 3, 4, V), slowly on XLA:CPU (135 ms of a 190 ms gradient at batch 64).
