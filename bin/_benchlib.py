@@ -22,12 +22,14 @@ BENCHMARKS_MD = ROOT / "docs" / "benchmarks.md"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from egohmr_jax.config.sections import ConvImpl, NormImpl  # noqa: E402  (imports no jax)
+from egohmr_jax.config.sections import ConvImpl, KernelGrads, NormImpl  # noqa: E402  (imports no jax)
 
 XNNPACK_FLAG = "--xla_cpu_use_xnnpack=true"
 # The choices of the scripts' --encoder-conv / --encoder-norm: model.encoder_conv / encoder_norm.
 ENCODER_CONVS = get_args(ConvImpl)
 ENCODER_NORMS = get_args(NormImpl)
+#: the choices of --denoiser-weight-grads: model.denoiser_weight_grads.
+DENOISER_WEIGHT_GRADS = get_args(KernelGrads)
 
 
 def set_xla_flags(*flags: str) -> str:

@@ -16,6 +16,7 @@ framework runs in its own worker process so that peak resident memory is its own
     python bin/bench_train.py --encoder-conv xla    # another model.encoder_conv (lever check)
     python bin/bench_train.py --optimizer-layout flat  # another train.optimizer_layout (lever check)
     python bin/bench_train.py --encoder-norm flax      # another model.encoder_norm (lever check)
+    python bin/bench_train.py --denoiser-weight-grads per_step  # another model.denoiser_weight_grads
 
 Each precision is a value of ``train.compute_dtype`` for JAX (bfloat16: mixed precision, see
 egohmr_jax.nets.precision) and, for the peer, float32 or ``torch.autocast("cpu", bfloat16)``.
@@ -319,6 +320,8 @@ def worker_jax(args) -> dict:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, optimizer_layout=args.optimizer_layout))
     if args.encoder_norm:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm))
+    if args.denoiser_weight_grads:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, denoiser_weight_grads=args.denoiser_weight_grads))
     bl.reset_peak_rss()
     batch_np = random_batch(cfg, args.batch)
     model, disc = EgoHMR(cfg.model), Discriminator()
@@ -419,6 +422,7 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
     conv = args.encoder_conv or load_cfg("paper").model.encoder_conv
     layout = args.optimizer_layout or load_cfg("paper").train.optimizer_layout
     norm = args.encoder_norm or load_cfg("paper").model.encoder_norm
+    weight_grads = args.denoiser_weight_grads or load_cfg("paper").model.denoiser_weight_grads
     # Without jax initialised in this (parent) process: the workers run on the CPU.
     resolved = ", ".join(f"{p}: {resolve_conv_impl(conv, p, 'cpu')}" for p in dict.fromkeys(p for _, p in results))
     lines = [
@@ -432,7 +436,8 @@ def report(results: dict, args, peak: dict, load_start: float, load_end: float) 
         "`torch.autocast(\"cpu\", bfloat16)` for the peer;",
         f"{args.steps} timed steps after {args.warmup} warm-up; JAX encoder convolutions: "
         f"`model.encoder_conv={conv}`" + (f" ({resolved})" if conv == "auto" else "")
-        + f"; BatchNorm: `model.encoder_norm={norm}`; optimiser moments: `train.optimizer_layout={layout}`.",
+        + f"; BatchNorm: `model.encoder_norm={norm}`; optimiser moments: `train.optimizer_layout={layout}`;"
+        f" denoiser kernel gradients through the chains: `model.denoiser_weight_grads={weight_grads}`.",
         "",
         bl.machine_line(load_start, load_end),
         f"Measured float32 matmul peak (2048^2): jax {peak['jax']:.0f} GFLOP/s, torch {peak.get('torch', float('nan')):.0f} GFLOP/s.",
@@ -476,6 +481,8 @@ def main(argv=None) -> int:
                         help="train.optimizer_layout of the JAX run (default: the config's)")
     parser.add_argument("--encoder-norm", choices=bl.ENCODER_NORMS,
                         help="model.encoder_norm of the JAX run (default: the config's)")
+    parser.add_argument("--denoiser-weight-grads", choices=bl.DENOISER_WEIGHT_GRADS,
+                        help="model.denoiser_weight_grads of the JAX run (default: the config's)")
     parser.add_argument("--no-donate", action="store_true", help="do not donate the train state (lever check)")
     parser.add_argument("--channels-last", action="store_true", help="torch peer in channels_last layout")
     parser.add_argument("--section", default=SECTION, help="docs/benchmarks.md section to replace")
@@ -499,6 +506,7 @@ def main(argv=None) -> int:
     jax_extra += ["--encoder-conv", args.encoder_conv] if args.encoder_conv else []
     jax_extra += ["--optimizer-layout", args.optimizer_layout] if args.optimizer_layout else []
     jax_extra += ["--encoder-norm", args.encoder_norm] if args.encoder_norm else []
+    jax_extra += ["--denoiser-weight-grads", args.denoiser_weight_grads] if args.denoiser_weight_grads else []
     torch_extra = ["--channels-last"] if args.channels_last else []
     sizes = ("paper", "tiny") if args.size == "both" else (args.size,)
     results = {}

@@ -75,7 +75,8 @@ def train_step(args):
     cfg = load_cfg("paper")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compute_dtype=args.precision),
                               model=dataclasses.replace(cfg.model, encoder_norm=args.encoder_norm,
-                                                        encoder_conv=args.encoder_conv))
+                                                        encoder_conv=args.encoder_conv,
+                                                        denoiser_weight_grads=args.denoiser_weight_grads))
     batch_np = random_batch(cfg, args.batch)
     model, disc = EgoHMR(cfg.model), Discriminator()
     holder = [create_train_state(cfg, model, disc, jax.random.key(0), example_batch=batch_np)]
@@ -133,6 +134,8 @@ def main(argv=None) -> int:
     parser.add_argument("--encoder-norm", choices=bl.ENCODER_NORMS, default="fused")
     parser.add_argument("--encoder-conv", choices=bl.ENCODER_CONVS,
                         default="auto")
+    parser.add_argument("--denoiser-weight-grads", choices=bl.DENOISER_WEIGHT_GRADS, default="stacked",
+                        help="model.denoiser_weight_grads of --what train")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--samples", type=int, default=10, help="K of --what eval")
     parser.add_argument("--steps", type=int, default=2, help="traced steps (after one warm-up)")
@@ -174,7 +177,8 @@ def main(argv=None) -> int:
         kind[1] += 1
     total = sum(per_event.values())
     print(f"{args.what} step, {args.precision}, batch {args.batch}, encoder_norm={args.encoder_norm}, "
-          f"encoder_conv={args.encoder_conv}: "
+          f"encoder_conv={args.encoder_conv}"
+          + (f", denoiser_weight_grads={args.denoiser_weight_grads}" if args.what == "train" else "") + ": "
           f"warm step {warm:.2f} s, {total:.0f} ms of op time per step (summed over threads)")
     chain = sum(ms for name, ms in per_event.items() if "_run_chain" in table.get(name, ("", ""))[1])
     if chain:

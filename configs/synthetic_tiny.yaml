@@ -47,6 +47,9 @@ model:
   # Lax 3x3 convolutions on every map, as in those results: "auto" would compute the ones onto
   # maps of 4x4 pixels or fewer as im2col matmuls (faster, rounded differently).
   encoder_conv: matmul1x1
+  # The denoisers' kernel gradients as T products added up, as in those results: "stacked"
+  # (the default) forms each as one product over the chain's steps, rounded differently.
+  denoiser_weight_grads: per_step
   # The diffusion settings of this demo, not the paper's (configs/egopw.yaml keeps those).
   # Measured on one 4,000-frame set, 600 steps, PA-MPJPE (a) / (b) on the test subjects, mean
   # pose 114.2 mm, direct regression 99.2 mm:

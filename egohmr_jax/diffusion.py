@@ -250,6 +250,7 @@ def sample(
     *,
     return_chain: bool = False,
     clip_denoised: float | None = None,
+    step_args: Any = None,
 ):
     """Ancestral sampling z_T ~ N(0, I) -> z_0 with ``lax.scan`` over t = T..1.
 
@@ -263,7 +264,10 @@ def sample(
       key: PRNG key.  shape: latent shape, e.g. (B, 144).
       return_chain: also return the chain [z_T, ..., z_0] of shape (T + 1,) + shape.
       clip_denoised: see :func:`reverse_step` (None: Eq. 7 as printed).
-    Returns: z_0 of ``shape`` (and the chain if asked).
+      step_args: optional pytree with a leading axis of T, one slice per step in the order the
+        steps run (t = T first). eps_fn is then called as ``eps_fn(z_t, cond, t, step_arg)`` and
+        returns ``(eps, aux)``; the auxes come back stacked the same way.
+    Returns: z_0 of ``shape`` (and the chain if asked), then the stacked auxes if step_args.
     """
     T = schedule.num_steps
     dtype = schedule.betas.dtype
@@ -273,15 +277,19 @@ def sample(
     steps = jnp.arange(T, 0, -1, dtype=jnp.int32)
 
     def body(z_t, step_inputs):
-        t, noise = step_inputs
-        eps = eps_fn(z_t, cond, t)
+        t, noise, step_arg = step_inputs
+        if step_args is None:
+            eps, aux = eps_fn(z_t, cond, t), None
+        else:
+            eps, aux = eps_fn(z_t, cond, t, step_arg)
         z_prev = reverse_step(schedule, z_t, t, eps, noise, clip_denoised=clip_denoised)
-        return z_prev, z_prev
+        return z_prev, (z_prev, aux)
 
-    z_0, chain = jax.lax.scan(body, z_T, (steps, noises))
-    if return_chain:
-        return z_0, jnp.concatenate([z_T[None], chain], axis=0)
-    return z_0
+    z_0, (chain, auxes) = jax.lax.scan(body, z_T, (steps, noises, step_args))
+    result = (z_0, jnp.concatenate([z_T[None], chain], axis=0)) if return_chain else (z_0,)
+    if step_args is not None:
+        result += (auxes,)
+    return result if len(result) > 1 else z_0
 
 
 def diffuse(schedule: Schedule, z0: jax.Array, key: jax.Array):

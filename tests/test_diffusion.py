@@ -151,6 +151,31 @@ def test_sample_chain_reproduces_reverse_steps():
     np.testing.assert_allclose(z, z0, rtol=1e-5, atol=1e-6)
 
 
+def test_sample_passes_each_step_its_slice_of_step_args_and_stacks_the_auxes():
+    s = diffusion.make_schedule("paper", 4)
+    w = 0.1 * jnp.eye(3)
+    cond = jnp.ones((1, 3))
+    key = jax.random.key(9)
+    offsets = jnp.arange(12.0).reshape(4, 1, 3) / 100
+
+    def eps_fn(z_t, cond, t, offset):
+        return _linear_eps_fn(w)(z_t, cond, t) + offset, (t, z_t)
+
+    z0, chain, (ts, z_ts) = diffusion.sample(s, eps_fn, cond, key, (1, 3), return_chain=True, step_args=offsets)
+    np.testing.assert_array_equal(ts, [4, 3, 2, 1])
+    np.testing.assert_array_equal(z_ts, chain[:-1])
+    # The same chain by hand: step i (t = 4 - i) adds offsets[i] to the noise estimate.
+    k_start, k_steps = jax.random.split(key)
+    z = jax.random.normal(k_start, (1, 3))
+    noises = jax.random.normal(k_steps, (4, 1, 3))
+    for i, t in enumerate(range(4, 0, -1)):
+        z = diffusion.reverse_step(s, z, t, _linear_eps_fn(w)(z, cond, jnp.int32(t)) + offsets[i], noises[i])
+    np.testing.assert_allclose(z, z0, rtol=1e-5, atol=1e-6)
+    z0_only, auxes = diffusion.sample(s, eps_fn, cond, key, (1, 3), step_args=offsets)
+    np.testing.assert_array_equal(z0_only, z0)
+    np.testing.assert_array_equal(auxes[0], ts)
+
+
 def test_gradients_flow_through_the_chain():
     s = diffusion.make_schedule("paper", 10)
     cond = jax.random.normal(jax.random.key(2), (2, 6))

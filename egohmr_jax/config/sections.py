@@ -45,6 +45,7 @@ VarianceKind = Literal["beta", "posterior", "authors"]
 NormKind = Literal["group", "batch", "none"]
 ConvImpl = Literal["auto", "xla", "matmul", "matmul1x1", "matmul_small", "matmul_wgrad"]
 NormImpl = Literal["flax", "fused"]
+KernelGrads = Literal["stacked", "per_step"]
 ComputeDtype = Literal["float32", "bfloat16", "float16", "float64"]
 TrainComputeDtype = Literal["float32", "bfloat16"]
 ReweightKind = Literal["learned", "fixed"]
@@ -89,7 +90,11 @@ class ModelConfig(_Section):
     ``nn.BatchNorm`` under autodiff; the same variables and float32 forward).
     Denoiser: projections pose/feature/time = 512/1024/512 concatenated to ``denoiser_width``
     (must equal their sum, 2048), sinusoid of ``time_embed`` channels through ``time_hidden``,
-    ``num_stages`` residual blocks with ``norm``, ``num_groups``, ``dropout``.
+    ``num_stages`` residual blocks with ``norm``, ``num_groups``, ``dropout``;
+    ``denoiser_weight_grads`` how training differentiates the denoisers' dense kernels through
+    the T-step reverse chain: "stacked", the default, forms each kernel's gradient as one
+    product over the steps (nets.stacked_grads), "per_step" as T products added up (autodiff
+    as written); the same gradient up to float rounding.
     Diffusion: ``num_steps`` T, ``schedule`` (see egohmr_jax.diffusion), ``beta_start`` /
     ``beta_end`` (linear only), ``variance``, ``final_noise`` and ``clip_denoised`` (0: Eq. 7
     as printed; c > 0: each step's clean-pose estimate clipped to [-c, c], see
@@ -123,6 +128,7 @@ class ModelConfig(_Section):
     num_groups: PositiveInt = 8
     dropout: Annotated[float, Range(0, 1, high_open=True)] = 0.2
     learned_time_table: bool = False
+    denoiser_weight_grads: KernelGrads = "stacked"
 
     num_steps: PositiveInt = 10
     schedule: ScheduleKind = "paper"

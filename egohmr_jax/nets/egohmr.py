@@ -33,6 +33,7 @@ from .. import diffusion
 from ..config import Config, ConfigError, ModelConfig, precision_problem
 from ..smpl.rotations import rot6d_to_matrix
 from ..smpl.skeletons import NUM_SMPL_JOINTS
+from . import stacked_grads
 from .denoiser import Denoiser, serving_params
 from .heads import RegressionHead, ReweightHead, ShapeHead
 from .resnet import ResNet
@@ -214,7 +215,8 @@ class EgoHMR(nn.Module):
 
     # ----------------------------------------------------------------------------- decode
     def _eps_fn(self, name: str, train: bool):
-        """A pure eps_fn(z_t, cond, t) closing over the current variables of denoiser ``name``.
+        """A pure eps_fn(z_t, cond, t, params=None) closing over the current variables of
+        denoiser ``name`` (``params`` given: those in place of its parameters).
 
         Linen submodules cannot be called inside jax.lax.scan, so the chain applies the
         unbound denoiser to its (traced) variables: gradients reach the parameters exactly as
@@ -235,9 +237,10 @@ class EgoHMR(nn.Module):
 
         schedule = model_schedule(self.cfg)
 
-        def eps_fn(z_t, cond, t):
+        def eps_fn(z_t, cond, t, params=None):
             rngs = {"dropout": jax.random.fold_in(dropout_key, t)} if dropout_key is not None else None
-            result = unbound.apply(variables, z_t, cond, t, train=train, rngs=rngs, mutable=mutable)
+            used = variables if params is None else {**variables, "params": params}
+            result = unbound.apply(used, z_t, cond, t, train=train, rngs=rngs, mutable=mutable)
             out = result[0] if mutable else result
             return self._as_eps(schedule, z_t, t, out)
 
@@ -258,14 +261,30 @@ class EgoHMR(nn.Module):
             self._eps_fn(name, train=False)
             return jnp.broadcast_to(jnp.asarray((1.0, 0.0, 0.0, 0.0, 1.0, 0.0), cond.dtype), shape)
         schedule = model_schedule(self.cfg)
-        z0 = diffusion.sample(
-            schedule,
-            self._eps_fn(name, train),
-            cond,
-            key,
-            cond.shape[:-1] + (6 * num_joints,),
-            clip_denoised=self.cfg.clip_denoised or None,
-        )
+        eps_fn = self._eps_fn(name, train)
+        sample = partial(diffusion.sample, schedule, key=key, shape=cond.shape[:-1] + (6 * num_joints,),
+                         clip_denoised=self.cfg.clip_denoised or None)
+        if not train or self.cfg.denoiser_weight_grads == "per_step":
+            return sample(eps_fn, cond).reshape(shape)
+
+        # "stacked": each dense kernel's gradient as one product over the T steps
+        # (nets.stacked_grads), not T products added up by the scan's transpose.
+        kernels, rest = stacked_grads.dense_kernels(self.variables["params"][name])
+
+        def chain(kernels, primals, probes):
+            rest, cond = primals
+            params = stacked_grads.with_dense_kernels(rest, kernels)
+
+            def probed_eps_fn(z_t, cond, t, step_probes):
+                recorded = {}
+                with nn.intercept_methods(stacked_grads.probe_dense(kernels, step_probes, recorded)):
+                    eps = eps_fn(z_t, cond, t, params)
+                return eps, recorded
+
+            return sample(probed_eps_fn, cond, step_args=probes)
+
+        probe_shape = (schedule.num_steps,) + cond.shape[:-1]
+        z0 = stacked_grads.with_stacked_kernel_grads(chain, kernels, (rest, cond), probe_shape)
         return z0.reshape(shape)
 
     def decode(self, features: Features, *, train: bool = False) -> ModelOutput:

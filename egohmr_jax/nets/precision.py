@@ -78,4 +78,6 @@ def mixed_dot_general(compute_dtype: Any = jnp.bfloat16):
             raise ValueError(f"mixed_dot_general: only x @ kernel is supported, got {dimension_numbers}")
         return mixed_matmul(lhs, rhs, compute_dtype, jnp.float32)
 
+    # Read by nets.stacked_grads.probe_dense: the dtype the product rounds its input to.
+    dot_general.compute_dtype = jnp.dtype(compute_dtype)
     return dot_general

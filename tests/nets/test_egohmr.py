@@ -319,6 +319,34 @@ def test_jitted_loss_and_grad_decrease_on_a_fixed_batch():
         assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g[name]))) > 0, name
 
 
+@pytest.mark.parametrize("compute_dtype", ["float32", "bfloat16"])
+def test_stacked_denoiser_weight_grads_equal_the_per_step_ones(compute_dtype):
+    # Dropout 0.2 inside the chain, both branches, the noise-loss calls beside the chains.
+    image, zoom, weak_pose, _ = _batch()
+    target = matrix_to_rot6d(weak_pose)
+    grads = {}
+    for mode in ("per_step", "stacked"):
+        model = EgoHMR(ModelConfig.tiny(denoiser_weight_grads=mode), encoder_cls=StandInEncoder,
+                       compute_dtype=compute_dtype)
+        variables = init_variables(model, _key(0), S, Z, B)
+
+        def loss(params):
+            out, _ = model.apply({**variables, "params": params}, image, zoom, train=True, target_pose6d=target,
+                                 rngs=_rngs(3), mutable=["batch_stats"])
+            return jnp.sum(jnp.sin(out.pose6d)) + jnp.sum(out.eps_pred_full**2) + jnp.sum(out.eps_pred_local**2)
+
+        grads[mode] = jax.jit(jax.value_and_grad(loss))(variables["params"])
+    np.testing.assert_array_equal(grads["stacked"][0], grads["per_step"][0])
+    per_step, stacked = grads["per_step"][1], grads["stacked"][1]
+    for name in ("denoiser_full", "denoiser_local"):
+        for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(per_step[name]), jax.tree.leaves(stacked[name])):
+            scale = float(jnp.max(jnp.abs(a)))
+            assert scale > 0, (name, path)
+            np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5 * scale, err_msg=f"{name}{jax.tree_util.keystr(path)}")
+    for a, b in zip(jax.tree.leaves(per_step["encoder_full"]), jax.tree.leaves(stacked["encoder_full"])):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(a))))
+
+
 @pytest.mark.slow
 def test_batchnorm_denoiser_option_trains_through_the_chain():
     model = EgoHMR(ModelConfig.tiny(norm="batch", use_local_branch=False), encoder_cls=StandInEncoder)
