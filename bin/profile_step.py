@@ -12,6 +12,7 @@ docs/benchmarks.md ("Mixed precision") that quote a profile come from this scrip
     python bin/profile_step.py --what train --precision bfloat16          # the paper train step
     python bin/profile_step.py --what encoder --encoder-norm flax --top 40
     python bin/profile_step.py --what train --precision float32 --kind dot --kind wrapped_add
+    python bin/profile_step.py --what train --precision float32 --under _run_chain   # the chains' fusions
     python bin/profile_step.py --what eval --precision float32 --samples 10   # evaluation
 
 ``encoder``: ResNet-50 train step alone (batch statistics, mean square of the features,
@@ -142,6 +143,8 @@ def main(argv=None) -> int:
     parser.add_argument("--top", type=int, default=25, help="slowest fusions to list")
     parser.add_argument("--kind", action="append", default=[],
                         help="list only the slowest fusions of this kind (e.g. wrapped_add; repeatable)")
+    parser.add_argument("--under", default="",
+                        help="list and count only the fusions whose op_name contains this (e.g. _run_chain)")
     args = parser.parse_args(argv)
 
     from egohmr_jax.hugepages import restart_with_hugepages
@@ -187,6 +190,9 @@ def main(argv=None) -> int:
     for kind, (ms, count) in sorted(kinds.items(), key=lambda item: -item[1][0])[: args.top]:
         print(f"  {ms:8.1f} {count:5d} {100 * ms / total:5.1f} %  {kind}")
     listed = {n: ms for n, ms in per_event.items() if not args.kind or re.sub(r"\.\d+$", "", n) in args.kind}
+    if args.under:
+        listed = {n: ms for n, ms in listed.items() if args.under in table.get(n, ("", ""))[1]}
+        print(f"\n{sum(listed.values()):.0f} ms in {len(listed)} fusions under {args.under!r}")
     print(f"\nslowest {args.top} fusions" + (f" of kind {', '.join(args.kind)}:" if args.kind else ":"))
     for name, ms in sorted(listed.items(), key=lambda item: -item[1])[: args.top]:
         shape, op_name = table.get(name, ("", ""))
