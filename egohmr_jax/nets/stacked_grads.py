@@ -4,7 +4,8 @@ one product over the steps.
 A reverse chain applies the same denoiser at each of its T steps. Differentiated as written,
 every step forms its own (in, out) kernel gradient ``x_t^T g_t`` and ``lax.scan``'s transpose
 adds it to a running sum: for a 2048 x 2048 kernel, T products that each write 16 MB and T
-adds of 16 MB arrays (docs/benchmarks.md, "Train step"). The sum is one product of the steps'
+adds of 16 MB arrays (docs/benchmarks.md, "Where the remaining time goes", the reverse
+chains). The sum is one product of the steps'
 inputs and output cotangents stacked along the rows, ``X^T G``, which is what
 :func:`with_stacked_kernel_grads` computes.
 
